@@ -1,0 +1,1 @@
+"""foam_warp benchmark suite: python -m benchmarks.run."""
