@@ -1,0 +1,139 @@
+"""The network denoiser in the simulation loop (stage 6 of DESIGN.md section 1).
+
+MapDenoiser reads the raw maps D, Z, M of a MapState and writes D*, Z* into its accel_f and
+depth_f arrays. Warp and torch share the arrays (``wp.to_torch``, zero-copy on the simulation's
+device) and torch runs on Warp's current stream, so no copy and no host synchronisation sits
+between projection, denoising and curvature.
+
+On CUDA the fast path is: a copy of the network with its body in bf16 (stem in fp32, see
+model.py), channels-last memory, cuDNN autotuning, and the whole call (normalisation, network,
+de-normalisation, writes) captured once in a torch CUDA graph and replayed afterwards. The first
+call on a given MapState captures (it synchronises the device once); if capture fails the
+denoiser warns and runs eagerly. On CPU it runs eagerly in float32.
+"""
+from __future__ import annotations
+
+import os
+import warnings
+
+import torch
+from torch import nn
+
+from .checkpoint import build_model_from_checkpoint
+from .model import ResidualNet, apply_residual, normalize_maps, prepare_inference
+
+_PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def denoise_arrays(model: ResidualNet, D: torch.Tensor, Z: torch.Tensor, M: torch.Tensor,
+                   z_stats=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Denoised (D*, Z*) of maps of shape (H, W) or (B, H, W), float32, on the model's device.
+
+    Uses the normalisation constants of ``model.config``; no gradient bookkeeping is switched
+    off here (wrap in torch.no_grad() for inference).
+    """
+    squeeze = D.dim() == 2
+    if squeeze:
+        D, Z, M = D.unsqueeze(0), Z.unsqueeze(0), M.unsqueeze(0)
+    D, Z, M = D.float(), Z.float(), M.float()
+    norm = normalize_maps(model.config, D, Z, M, z_stats)
+    r = model(norm.x)
+    Ds, Zs = apply_residual(model.config, norm, D, Z, r)
+    if squeeze:
+        return Ds[0], Zs[0]
+    return Ds, Zs
+
+
+class MapDenoiser:
+    """Network denoiser of a MapState (interfaces.md).
+
+    checkpoint: "default" (the shipped weights), a checkpoint path, or a ResidualNet instance.
+    device: Warp device (or its name) of the maps. precision: "auto" (bf16 on CUDA, fp32 on CPU),
+    "bf16", "fp16" or "fp32". graph: capture the call in a CUDA graph on CUDA.
+    Raises CheckpointError(path, reason) for a missing, corrupt or mismatched checkpoint.
+    """
+
+    def __init__(self, checkpoint="default", device="cpu", precision: str = "auto", graph: bool = True):
+        import warp as wp
+
+        self.device = wp.get_device(device)
+        self.torch_device = torch.device(wp.device_to_torch(self.device))
+        is_cuda = self.torch_device.type == "cuda"
+        if precision == "auto":
+            precision = "bf16" if is_cuda else "fp32"
+        if precision not in _PRECISIONS:
+            raise ValueError(f"precision must be one of auto, {', '.join(_PRECISIONS)}; got {precision!r}")
+        self.precision = precision
+        if isinstance(checkpoint, nn.Module):
+            model = checkpoint
+            self.checkpoint = None
+        else:
+            model = build_model_from_checkpoint(checkpoint, map_location="cpu")
+            self.checkpoint = str(checkpoint)
+        self.config = model.config
+        if is_cuda:
+            torch.backends.cudnn.benchmark = True
+        self.model = prepare_inference(model, self.torch_device, _PRECISIONS[precision], channels_last=is_cuda)
+        self.use_graph = graph and is_cuda and os.environ.get("FOAM_WARP_DENOISE_GRAPH", "1") != "0"
+        self._graph = None
+        self._graph_key = None
+
+    def _views(self, maps):
+        import warp as wp
+
+        arrays = (maps.accel, maps.depth, maps.mask, maps.accel_f, maps.depth_f)
+        for a in arrays:
+            if a.device != self.device:
+                raise ValueError(f"maps live on {a.device}, the denoiser on {self.device}")
+            if a.shape != arrays[0].shape:
+                raise ValueError(f"map shapes differ: {[x.shape for x in arrays]}")
+        return tuple(wp.to_torch(a, requires_grad=False) for a in arrays)
+
+    def _run(self, D, Z, M, out_D, out_Z) -> None:
+        with torch.no_grad():
+            Ds, Zs = denoise_arrays(self.model, D, Z, M)
+            out_D.copy_(Ds)
+            out_Z.copy_(Zs)
+
+    def _torch_stream(self):
+        import warp as wp
+
+        return wp.stream_to_torch(wp.get_stream(self.device))
+
+    def _capture(self, views) -> None:
+        """Warm up on a side stream, then capture one call into a CUDA graph (or give up)."""
+        self._graph, self._graph_key = None, None
+        main = self._torch_stream()
+        side = torch.cuda.Stream(self.torch_device)
+        side.wait_stream(main)
+        with torch.cuda.stream(side):
+            for _ in range(3):
+                self._run(*views)
+        main.wait_stream(side)
+        graph = torch.cuda.CUDAGraph()
+        try:
+            with torch.cuda.graph(graph, stream=side):
+                self._run(*views)
+        except Exception as e:  # capture is an optimisation: any failure falls back to eager
+            warnings.warn(f"MapDenoiser: CUDA graph capture failed ({type(e).__name__}: {e}); running eagerly",
+                          RuntimeWarning, stacklevel=3)
+            self.use_graph = False
+            torch.cuda.synchronize(self.torch_device)
+            return
+        main.wait_stream(side)
+        self._graph = graph
+        self._graph_key = tuple((v.data_ptr(), tuple(v.shape)) for v in views)
+
+    def __call__(self, maps) -> None:
+        """Denoise maps.accel/depth/mask into maps.accel_f/depth_f (in place, on the maps' device)."""
+        views = self._views(maps)
+        if self.torch_device.type != "cuda":
+            self._run(*views)
+            return
+        if self.use_graph and self._graph_key != tuple((v.data_ptr(), tuple(v.shape)) for v in views):
+            self._capture(views)
+        with torch.cuda.stream(self._torch_stream()):
+            if self._graph is not None:
+                self._graph.replay()
+            else:
+                self._run(*views)

@@ -1,0 +1,168 @@
+"""The foam stage of the frame loop (DESIGN.md section 1, steps 8-12; Kim & Kim 2022, Eq 9-12).
+
+``emit`` turns the denoised screen maps into foam particles: candidates C* (Eq 12), marching
+squares over C*, 3D triangles (Eq 9-10), Weber-number emission (kernels/foam_emit.py gives the
+formula). ``advance`` moves the foam with the water's grid velocity as spray, surface foam or
+bubbles, pushes it out of solids, ages, expires and compacts it (kernels/foam_advect.py). Both
+run on the device with fixed launch sizes and no host readback, so on CUDA they can be captured
+in a graph; ``frame_stats`` and ``host_arrays`` are the once-per-frame readbacks.
+"""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from foam_warp.foam.state import FoamState, TriangleState
+from foam_warp.kernels import foam_advect, foam_emit, marching_squares
+
+AIR_DRAG = 1.0
+"""Linear drag rate of spray against still air, 1/s (terminal speed |g| / AIR_DRAG, 9.8 m/s)."""
+BUBBLE_RISE = 0.25
+"""Buoyant rise speed of a bubble relative to the liquid, m/s (millimetre air bubbles in water)."""
+BUBBLE_DRAG = 5.0
+"""Rate at which a bubble's velocity relaxes to the liquid's plus its rise, 1/s."""
+
+
+class FoamSystem:
+    """Foam particles born from the screen maps and advected in 3D.
+
+    ``config`` is the scene's FoamConfig (read: enabled, gamma, beta, weber_scale,
+    max_per_triangle, max_particles, lifetime [min, max]); ``grid`` the simulation Grid;
+    ``camera`` the screen Camera (width, height in pixels, nodes (Nx, Ny), spacing h, Q_wp);
+    ``seed`` the scene seed; ``gravity`` (m/s^2) drives spray and sets the bubbles' up direction.
+    All device memory is allocated here: ``max_particles`` foam particles (twice, for compaction)
+    and 4 (Nx - 1)(Ny - 1) triangles.
+    """
+
+    def __init__(
+        self,
+        config,
+        grid,
+        camera,
+        seed: int,
+        device,
+        *,
+        gravity=(0.0, -9.81, 0.0),
+        air_drag: float = AIR_DRAG,
+        bubble_rise: float = BUBBLE_RISE,
+        bubble_drag: float = BUBBLE_DRAG,
+    ):
+        self.config = config
+        self.grid = grid
+        self.camera = camera
+        self.seed = int(seed)
+        self.device = wp.get_device(device)
+        self.enabled = bool(getattr(config, "enabled", True))
+        self.gamma = float(config.gamma)
+        self.beta = float(config.beta)
+        self.weber_scale = float(config.weber_scale)
+        self.max_per_triangle = int(config.max_per_triangle)
+        self.lifetime = (float(config.lifetime[0]), float(config.lifetime[1]))
+        self.gravity = tuple(float(g) for g in gravity)
+        self.air_drag = float(air_drag)
+        self.bubble_rise = float(bubble_rise)
+        self.bubble_drag = float(bubble_drag)
+
+        nx, ny = (int(n) for n in camera.nodes)
+        capacity = int(config.max_particles)
+        self.foam = FoamState.allocate(capacity, self.device)
+        self._scratch = FoamState.allocate(capacity, self.device).particle_arrays()
+        self._alive = wp.zeros(capacity, dtype=wp.int32, device=self.device)
+        self._slot = wp.zeros(capacity, dtype=wp.int32, device=self.device)
+        self.triangles = TriangleState.allocate(nx, ny, self.device)
+        self.emission_stats = wp.zeros(4, dtype=wp.int64, device=self.device)
+        self.expired_total = wp.zeros(1, dtype=wp.int64, device=self.device)
+        self._stats = wp.zeros(len(foam_advect.STATS_KEYS), dtype=wp.int64, device=self.device)
+
+    def emit(self, maps, fields, frame: int) -> None:
+        """Steps 8-11: C* from the maps, triangles, 3D triangles, new foam particles."""
+        if not self.enabled:
+            return
+        self.find_candidates(maps)
+        self.triangulate(maps.candidate)
+        self.lift(maps.depth_f, maps.mask)
+        self.emit_on_triangles(fields, frame)
+
+    def find_candidates(self, maps) -> None:
+        """C* = M and D* > gamma and F* > beta (Eq 12) into ``maps.candidate``."""
+        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.curvature, self.gamma, self.beta, maps.candidate)
+
+    def triangulate(self, candidate) -> None:
+        """Marching squares over C* into ``triangles.tri_xy`` / ``tri_count``."""
+        t = self.triangles
+        marching_squares.marching_squares(
+            candidate, float(self.camera.spacing), t.cell_tris, t.cell_offset, t.tri_xy, t.tri_count
+        )
+
+    def lift(self, depth_f, mask) -> None:
+        """Screen triangles to world space with their Z* depths (Eq 9-10)."""
+        t = self.triangles
+        foam_emit.lift_triangles(
+            t.tri_xy, t.tri_count, depth_f, mask, float(self.camera.spacing), self.camera.Q_wp,
+            float(self.camera.width), float(self.camera.height), t.tri_world,
+        )
+
+    def emit_on_triangles(self, fields, frame: int) -> None:
+        """Weber-number counts per world triangle, then the new particles (capped by capacity)."""
+        t = self.triangles
+        f = self.foam
+        g = self.grid
+        foam_emit.weber_counts(
+            t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx,
+            self.weber_scale, self.max_per_triangle, self.seed, frame, t.tri_emit,
+        )
+        foam_emit.write_foam(
+            t.tri_world, t.tri_emit, t.tri_offset, fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
+            g.lower, g.dx, self.lifetime, self.seed, frame,
+            f.foam_x, f.foam_v, f.foam_age, f.foam_lifetime, f.foam_kind, f.foam_id, f.foam_count, f.next_id,
+            self.emission_stats,
+        )
+
+    def advance(self, dt: float, fields, solids, sim_time) -> None:
+        """Step 12: classify and advect, push out of ``solids`` (a SolidSet, or None), age,
+        expire and compact the foam; ``sim_time`` is the device clock the solids' motion reads."""
+        if not self.enabled:
+            return
+        f = self.foam
+        g = self.grid
+        foam_advect.advect_foam(
+            f.foam_x, f.foam_v, f.foam_age, f.foam_lifetime, f.foam_kind, f.foam_count,
+            fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
+            g.lower, g.upper, g.dx, self.gravity, self.air_drag, self.bubble_rise, self.bubble_drag, float(dt),
+            self._alive,
+        )
+        if solids is not None:
+            solids.push_out(sim_time, f.foam_x, f.foam_v, f.foam_count)
+        foam_advect.compact_foam(
+            self._alive, self._slot, f.particle_arrays(), self._scratch, f.foam_count, self.expired_total
+        )
+
+    def frame_stats(self) -> dict:
+        """Foam counters of the frame (see ``foam_advect.STATS_KEYS``). Synchronisation point:
+        one host readback."""
+        f = self.foam
+        foam_advect.gather_stats(
+            f.foam_count, f.foam_kind, self.triangles.tri_count, self.emission_stats, self.expired_total, self._stats
+        )
+        values = self._stats.numpy()
+        return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, values)}
+
+    def host_arrays(self) -> dict:
+        """Live foam as NumPy arrays for the USD writer. Synchronisation point (readback).
+
+        positions, velocities: (N, 3) float32, m and m/s; ids: (N,) int64; kinds: (N,) int32
+        (0 spray, 1 surface foam, 2 bubble, the prototype index); scales: (N,) float32,
+        1 - age/lifetime, shrinking the particle from 1 at birth to 0 when it expires.
+        """
+        f = self.foam
+        n = int(f.foam_count.numpy()[0])
+        age = f.foam_age[:n].numpy()
+        lifetime = f.foam_lifetime[:n].numpy()
+        scales = np.clip(1.0 - age / np.maximum(lifetime, 1e-12), 0.0, 1.0).astype(np.float32)
+        return {
+            "positions": f.foam_x[:n].numpy().reshape(n, 3),
+            "velocities": f.foam_v[:n].numpy().reshape(n, 3),
+            "ids": f.foam_id[:n].numpy(),
+            "kinds": f.foam_kind[:n].numpy(),
+            "scales": scales,
+        }

@@ -1,0 +1,263 @@
+"""Pressure projection: matrix-free Poisson solve with preconditioned CG, then u -= grad p.
+
+``PressureSolver.project`` makes the FLUID cells' face velocities divergence free: it solves
+A p = -div u (``foam_warp.kernels.pressure``: free surface p = 0 in AIR cells, Neumann at SOLID
+faces and domain walls) with ``warp.optim.linear.cg``, preconditioned by Jacobi (the inverse
+diagonal) or by one geometric multigrid V-cycle (``MultigridPreconditioner``, after McAdams,
+Sifakis & Teran 2010), and subtracts the pressure gradient. Pressure is in units of
+velocity * dx (dt / rho and dx folded in). Everything is allocated at construction; on CUDA a
+projection is one graph: captured into the caller's graph when one is being captured, else into
+a graph of its own, cached per set of input arrays. Iterations, relative residual and
+convergence of every solve are recorded on the device and read back by ``read_stats``.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from warp.optim.linear import LinearOperator, cg
+
+from foam_warp.kernels import multigrid as mgk
+from foam_warp.kernels import pressure as pk
+
+PRECONDITIONERS = ("jacobi", "mg")
+
+
+@dataclass
+class MultigridLevel:
+    """One level of the multigrid hierarchy, flat arrays of ``shape`` cells.
+
+    level_type: AIR/FLUID/SOLID (uint8); level_diag: active-cell diagonal of A (uint8, 0 inactive);
+    level_rhs, level_x, level_res: right-hand side, correction and residual (units of velocity).
+    Level 0 borrows its type/diag from the solver and its rhs/x from the CG's vectors.
+    """
+
+    shape: tuple[int, int, int]
+    level_type: wp.array
+    level_diag: wp.array
+    level_rhs: wp.array | None
+    level_x: wp.array | None
+    level_res: wp.array
+
+
+def coarse_shape(shape):
+    return tuple((n + 1) // 2 for n in shape)
+
+
+class MultigridPreconditioner:
+    """Symmetric geometric multigrid V-cycle z = M r for the CG (McAdams et al. 2010).
+
+    Levels halve every axis (ceil) until the coarsest has at most ``coarsest_size`` cells per
+    axis. Each level smooths with ``smooth_sweeps`` red-black Gauss-Seidel sweeps in the order
+    red, black on the way down and black, red on the way up, so the post-smoother is the adjoint
+    of the pre-smoother; the coarsest level runs ``coarse_sweeps`` forward then as many backward
+    sweeps. With zero initial guesses on every level and R = P^T / 2 this makes M symmetric
+    positive definite on the active cells, as CG requires. ``rebuild`` coarsens the cell types
+    of level 0 down the hierarchy (device kernels only) and must run whenever they change.
+    """
+
+    def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
+                 coarse_sweeps: int = 8, coarsest_size: int = 4):
+        self.device = wp.get_device(device)
+        self.smooth_sweeps = int(smooth_sweeps)
+        self.coarse_sweeps = int(coarse_sweeps)
+        n = int(np.prod(shape))
+        self.levels = [MultigridLevel(tuple(shape), level0_type, level0_diag, None, None,
+                                      wp.zeros(n, dtype=float, device=self.device))]
+        s = tuple(shape)
+        while max(s) > coarsest_size:
+            s = coarse_shape(s)
+            m = int(np.prod(s))
+            self.levels.append(MultigridLevel(
+                s,
+                wp.zeros(m, dtype=wp.uint8, device=self.device),
+                wp.zeros(m, dtype=wp.uint8, device=self.device),
+                wp.zeros(m, dtype=float, device=self.device),
+                wp.zeros(m, dtype=float, device=self.device),
+                wp.zeros(m, dtype=float, device=self.device),
+            ))
+        self._z_tmp = wp.zeros(n, dtype=float, device=self.device)
+        self.operator = LinearOperator((n, n), wp.float32, self.device, self._matvec)
+
+    @property
+    def level_shapes(self):
+        return [lv.shape for lv in self.levels]
+
+    def rebuild(self):
+        """Coarse cell types and diagonals from level 0's (which the caller has just written)."""
+        for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
+            mgk.coarsen_cell_type(fine.shape, fine.level_type, coarse.shape, coarse.level_type)
+            pk.level_diag(coarse.shape, coarse.level_type, coarse.level_diag)
+
+    def _smooth(self, lv, rhs, x, sweeps: int, down: bool, first: bool):
+        order = (0, 1) if down else (1, 0)
+        for s in range(sweeps):
+            for h, color in enumerate(order):
+                mgk.red_black_gauss_seidel(lv.shape, color, first and s == 0 and h == 0, lv.level_diag, rhs, x)
+
+    def vcycle(self, r, z):
+        """z = M r: one V-cycle from a zero guess on every level (z may hold anything before)."""
+        levels = self.levels
+        rhs = [r] + [lv.level_rhs for lv in levels[1:]]
+        x = [z] + [lv.level_x for lv in levels[1:]]
+        last = len(levels) - 1
+        for l in range(last):
+            lv = levels[l]
+            self._smooth(lv, rhs[l], x[l], self.smooth_sweeps, down=True, first=True)
+            mgk.residual(lv.shape, lv.level_diag, rhs[l], x[l], lv.level_res)
+            nxt = levels[l + 1]
+            mgk.restrict(lv.shape, lv.level_res, nxt.shape, nxt.level_diag, rhs[l + 1])
+        coarsest = levels[last]
+        self._smooth(coarsest, rhs[last], x[last], self.coarse_sweeps, down=True, first=True)
+        self._smooth(coarsest, rhs[last], x[last], self.coarse_sweeps, down=False, first=False)
+        for l in range(last - 1, -1, -1):
+            lv = levels[l]
+            nxt = levels[l + 1]
+            mgk.prolong(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_diag, x[l])
+            self._smooth(lv, rhs[l], x[l], self.smooth_sweeps, down=False, first=False)
+
+    def _matvec(self, x, y, z, alpha, beta):
+        if alpha == 1.0 and beta == 0.0 and z.ptr != x.ptr:
+            self.vcycle(x, z)
+        else:
+            self.vcycle(x, self._z_tmp)
+            mgk.axpby(self._z_tmp, y, alpha, beta, z)
+
+
+class PressureSolver:
+    """Projects MAC face velocities onto divergence-free fields (DESIGN.md section 3, Pressure).
+
+    ``config`` is any object with ``preconditioner`` ("jacobi" | "mg"), ``tolerance`` (relative
+    residual |b - A p| / |b| at which CG stops) and ``max_iterations``
+    (the scene's ``PressureConfig``). Arrays:
+
+    - pressure: wp.array3d[float], grid.shape, the last solution (velocity * dx; 0 outside FLUID);
+    - stats_*: device-side record of the solves since the last ``read_stats``.
+    """
+
+    stats_capacity = 1024
+
+    def __init__(self, grid, config, device, smooth_sweeps: int = 2, coarse_sweeps: int = 8):
+        self.device = wp.get_device(device)
+        self.shape = tuple(int(n) for n in grid.shape)
+        self.preconditioner = str(config.preconditioner)
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"pressure.preconditioner must be one of {PRECONDITIONERS}, got {self.preconditioner!r}")
+        self.tolerance = float(config.tolerance)
+        self.max_iterations = int(config.max_iterations)
+        n = int(np.prod(self.shape))
+        self.cell_count = n
+        d = self.device
+
+        self._p = wp.zeros(n, dtype=float, device=d)
+        self.pressure = self._p.reshape(self.shape)
+        self._rhs = wp.zeros(n, dtype=float, device=d)
+        self.level_type = wp.zeros(n, dtype=wp.uint8, device=d)
+        self.level_diag = wp.zeros(n, dtype=wp.uint8, device=d)
+
+        self.stats_count = wp.zeros(1, dtype=int, device=d)
+        self.stats_missed = wp.zeros(1, dtype=int, device=d)
+        self.stats_iterations = wp.zeros(self.stats_capacity, dtype=int, device=d)
+        self.stats_residual = wp.zeros(self.stats_capacity, dtype=float, device=d)
+        self.stats_converged = wp.zeros(self.stats_capacity, dtype=int, device=d)
+
+        self.operator = LinearOperator((n, n), wp.float32, d, self._matvec)
+        if self.preconditioner == "mg":
+            self.multigrid = MultigridPreconditioner(self.shape, self.level_type, self.level_diag, d,
+                                                     smooth_sweeps=smooth_sweeps, coarse_sweeps=coarse_sweeps)
+            M = self.multigrid.operator
+        else:
+            self.multigrid = None
+            M = LinearOperator((n, n), wp.float32, d, self._jacobi)
+
+        # Device-side convergence checks (conditional graph nodes) keep the solve capturable on CUDA;
+        # without them, or on the CPU, CG checks the residual on the host every iteration.
+        self.device_loop = d.is_cuda and wp.is_conditional_graph_supported()
+        self._cg = cg(self.operator, self._rhs, self._p, tol=self.tolerance, atol=0.0, maxiter=self.max_iterations,
+                      M=M, check_every=0 if self.device_loop else 1, use_cuda_graph=True, run=False)
+        if not self.device_loop:
+            self._host_iter = wp.zeros(1, dtype=int, device=d)
+            self._host_rsq = wp.zeros(1, dtype=float, device=d)
+            self._host_atolsq = wp.zeros(1, dtype=float, device=d)
+        self._graphs = {}
+
+    def _matvec(self, x, y, z, alpha, beta):
+        pk.laplacian(self.shape, self.level_diag, x, y, alpha, beta, z)
+
+    def _jacobi(self, x, y, z, alpha, beta):
+        pk.jacobi(self.level_diag, x, y, alpha, beta, z)
+
+    def project(self, cell_type, face_u, face_v, face_w) -> None:
+        """Solves A p = -div u on FLUID cells and subtracts grad p from the faces (in place).
+
+        Graph-capturable on CUDA; when called outside a capture there, the projection runs as a
+        graph captured on the first call with these arrays.
+        """
+        d = self.device
+        if d.is_cuda and self.device_loop and not d.is_capturing:
+            key = (cell_type.ptr, face_u.ptr, face_v.ptr, face_w.ptr)
+            graph = self._graphs.get(key)
+            if graph is None:
+                with wp.ScopedCapture(device=d) as capture:
+                    self._project(cell_type, face_u, face_v, face_w)
+                graph = self._graphs[key] = capture.graph
+            wp.capture_launch(graph)
+        else:
+            self._project(cell_type, face_u, face_v, face_w)
+
+    def _project(self, cell_type, face_u, face_v, face_w):
+        self.assemble(cell_type, face_u, face_v, face_w)
+        self.solve()
+        pk.subtract_gradient(cell_type, self.pressure, face_u, face_v, face_w)
+
+    def assemble(self, cell_type, face_u, face_v, face_w):
+        """Active cells and diagonal of A from ``cell_type`` (and the multigrid levels), rhs = -div u, p = 0."""
+        pk.cell_type_to_level(cell_type, self.level_type)
+        pk.level_diag(self.shape, self.level_type, self.level_diag)
+        if self.multigrid is not None:
+            self.multigrid.rebuild()
+        pk.divergence_rhs(self.shape, face_u, face_v, face_w, self.level_diag, self._rhs, self._p)
+
+    def solve(self):
+        """Runs CG on the assembled system into ``pressure`` and records the solve's statistics."""
+        result = self._cg()
+        if self.device_loop:
+            cur_iter, r_norm_sq, atol_sq = result
+        else:
+            # CPU path: CG returned host values (it checks the residual on the host every iteration).
+            it, err, atol = result
+            self._host_iter.fill_(int(it))
+            self._host_rsq.fill_(float(err) ** 2)
+            self._host_atolsq.fill_(float(atol) ** 2)
+            cur_iter, r_norm_sq, atol_sq = self._host_iter, self._host_rsq, self._host_atolsq
+        pk.record_solve(cur_iter, r_norm_sq, atol_sq, self.tolerance, self.stats_count, self.stats_missed,
+                        self.stats_iterations, self.stats_residual, self.stats_converged)
+
+    def read_stats(self) -> list[dict]:
+        """Host readback (a synchronisation point, once per frame) of the solves since the last call.
+
+        Returns one ``{"iterations", "residual" (relative), "converged"}`` per solve and resets the
+        record. Warns (``RuntimeWarning``) when a solve missed its tolerance within
+        ``max_iterations``, or when more solves ran than the record holds.
+        """
+        count = int(self.stats_count.numpy()[0])
+        missed = int(self.stats_missed.numpy()[0])
+        kept = min(count, self.stats_capacity)
+        iters = self.stats_iterations.numpy()[:kept]
+        res = self.stats_residual.numpy()[:kept]
+        conv = self.stats_converged.numpy()[:kept]
+        self.stats_count.zero_()
+        self.stats_missed.zero_()
+        stats = [{"iterations": int(iters[s]), "residual": float(res[s]), "converged": bool(conv[s])}
+                 for s in range(kept)]
+        if count > kept:
+            warnings.warn(f"pressure: {count} solves since the last readback, only the first {kept} kept "
+                          f"({missed} missed the tolerance in all)", RuntimeWarning, stacklevel=2)
+        if missed:
+            worst = max((s["residual"] for s in stats if not s["converged"]), default=float("nan"))
+            warnings.warn(f"pressure: {missed} of {count} solves missed tolerance {self.tolerance:g} within "
+                          f"{self.max_iterations} iterations ({self.preconditioner}; worst relative residual "
+                          f"{worst:.3g})", RuntimeWarning, stacklevel=2)
+        return stats
