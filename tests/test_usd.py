@@ -76,9 +76,9 @@ def write(writer, frames):
 def open_stage(out):
     """A fresh stage: drops cached layers so files rewritten on disk are read again."""
     root = str(Path(out) / "scene.usda")
-    for layer in Sdf.Layer.GetLoadedLayers():
-        if not layer.anonymous and layer.realPath.startswith(str(Path(out).resolve())) \
-                and os.path.exists(layer.realPath):
+    for path in [*Path(out).glob("*.usd*"), *Path(out).glob("frames/*.usd*")]:
+        layer = Sdf.Layer.Find(str(path))
+        if layer:
             layer.Reload(force=True)
     stage = Usd.Stage.Open(root)
     assert stage is not None

@@ -1,0 +1,131 @@
+"""OpenEXR files of the projection maps and false-colour PNG previews (DESIGN.md section 5).
+
+``maps/NNNN.exr`` holds float32 channels Z, D, Zstar, Dstar, F, C and M of one frame
+(NNNN = frame number = USD time code), the 4x4 projection-view matrix P as an M44d
+attribute ``P`` (column-vector convention, row-major) and the units as string attributes
+``units`` (one line per channel) and ``units.<channel>``.
+
+Orientation: the maps' row 0 is the bottom of the image (OpenGL, y up) while EXR and
+PNG store the top scanline first, so rows are flipped on writing, and flipped back by
+``read_maps``: viewers show the image upright and readers get the maps' own indexing.
+
+OpenEXR's Python binding writes non-contiguous arrays as garbage without an error,
+rejects float64 and mutates the header dict it is given (DESIGN.md section 7): every
+channel goes through ``np.ascontiguousarray(..., np.float32)`` and each file gets a
+fresh header. Files are written under a temporary name and renamed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_output_path, atomic_write
+
+MAP_CHANNELS = ("Z", "D", "Zstar", "Dstar", "F", "C", "M")
+
+
+def write_maps(path, channels: dict[str, np.ndarray], P: np.ndarray, units: dict[str, str] | str | None = None,
+               attributes: dict | None = None) -> Path:
+    """Writes map channels (each (Ny, Nx), row 0 at the bottom) to the EXR file ``path``.
+
+    ``channels`` maps channel names (normally ``MAP_CHANNELS``) to 2D arrays of one shape;
+    ``P`` is the 4x4 projection-view matrix; ``units`` is a dict channel -> unit string (or
+    one string); ``attributes`` adds string or float header attributes. Returns the path.
+    """
+    import OpenEXR
+
+    if not channels:
+        raise ValueError("write_maps needs at least one channel")
+    shape = None
+    pixels = {}
+    for name, array in channels.items():
+        a = np.asarray(array)
+        if a.ndim != 2:
+            raise ValueError(f"channel {name!r} must be 2D, got shape {a.shape}")
+        if shape is None:
+            shape = a.shape
+        elif a.shape != shape:
+            raise ValueError(f"channel {name!r} has shape {a.shape}, the others {shape}")
+        pixels[name] = np.ascontiguousarray(a[::-1], dtype=np.float32)
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (4, 4):
+        raise ValueError(f"P must be 4x4, got shape {P.shape}")
+
+    header = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "P": np.ascontiguousarray(P),
+        "P_convention": "projection @ view, OpenGL, acts on column vectors [x, y, z, 1]; row 0 of the "
+                        "maps is the bottom of the image (stored flipped: the first scanline is the top)",
+    }
+    if isinstance(units, str):
+        header["units"] = units
+    elif units:
+        header["units"] = "\n".join(f"{k}: {v}" for k, v in units.items())
+        for k, v in units.items():
+            header[f"units.{k}"] = str(v)
+    for k, v in (attributes or {}).items():
+        header[k] = v if isinstance(v, (str, np.ndarray)) else float(v)
+
+    path = Path(path)
+    with atomic_output_path(path) as tmp:
+        OpenEXR.File(header, pixels).write(str(tmp))
+    return path
+
+
+def read_maps(path) -> tuple[dict[str, np.ndarray], dict]:
+    """Reads an EXR written by :func:`write_maps`: (channels as float32 (Ny, Nx) arrays, header dict)."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        header = dict(f.header())
+        channels = {name: np.ascontiguousarray(ch.pixels[::-1], dtype=np.float32)
+                    for name, ch in f.channels().items()}
+    return channels, header
+
+
+_TURBO = np.array([
+    [0.13572138, 4.61539260, -42.66032258, 132.13108234, -152.94239396, 59.28637943],
+    [0.09140261, 2.19418839, 4.84296658, -14.18503333, 4.27729857, 2.82956604],
+    [0.10667330, 12.64194608, -60.58204836, 110.36276771, -89.90310912, 27.34824973],
+])
+
+
+def turbo(t: np.ndarray) -> np.ndarray:
+    """Google's Turbo colormap (polynomial fit by A. Mikhailov, 2019): t in [0, 1] -> RGB in [0, 1]."""
+    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
+    powers = np.stack([t**k for k in range(6)], axis=-1)
+    return np.clip(powers @ _TURBO.T, 0.0, 1.0)
+
+
+def false_colour(array: np.ndarray, mask: np.ndarray, vmin: float | None = None,
+                 vmax: float | None = None) -> np.ndarray:
+    """RGB uint8 image (Ny, Nx, 3) of a map in Turbo colours between vmin and vmax, uncovered nodes black.
+
+    ``vmin``/``vmax`` default to the range of the covered values. The rows are those of
+    the map (row 0 at the bottom).
+    """
+    a = np.asarray(array, dtype=np.float64)
+    covered = np.asarray(mask) > 0
+    covered &= np.isfinite(a)
+    if vmin is None:
+        vmin = float(a[covered].min()) if covered.any() else 0.0
+    if vmax is None:
+        vmax = float(a[covered].max()) if covered.any() else 1.0
+    span = vmax - vmin if vmax > vmin else 1.0
+    rgb = turbo((np.where(covered, a, vmin) - vmin) / span)
+    rgb[~covered] = 0.0
+    return np.round(rgb * 255.0).astype(np.uint8)
+
+
+def write_false_colour_png(path, array: np.ndarray, mask: np.ndarray, vmin: float | None = None,
+                           vmax: float | None = None) -> Path:
+    """Writes :func:`false_colour` of a map as a PNG (upright: the map's top row first). Returns the path."""
+    from PIL import Image
+
+    image = Image.fromarray(np.ascontiguousarray(false_colour(array, mask, vmin, vmax)[::-1]))
+    path = Path(path)
+    with atomic_write(path, "wb") as f:
+        image.save(f, format="PNG")
+    return path

@@ -1,0 +1,25 @@
+# The paper's first scene (Figs 2, 12, 13, 21): two boxes rotating in opposite senses stir a tank.
+# Paper scale (Table 3): ~1.7M water particles, 150^3-class grid, 400x300 maps, h = 2, dt = 0.006.
+version: 1
+name: two_boxes
+seed: 0
+time: {dt: 0.006, fps: 30, frames: 150, cfl: 2.0}
+domain: {lower: [0, 0, 0], upper: [1.5, 1.0, 1.0], resolution: 150}
+fluid:
+  transfer: flip
+  flip_ratio: 0.97
+  particles_per_cell: 4
+  gravity: [0, -9.81, 0]
+  blocks: [{shape: box, lower: [0, 0, 0], upper: [1.5, 0.28, 1.0]}]
+pressure: {preconditioner: mg, tolerance: 1.0e-4, max_iterations: 200}
+solids:
+  - {name: box_a, shape: box, center: [0.45, 0.25, 0.5], size: [0.1, 0.45, 0.4],
+     motion: {type: rotate, axis: [0, 1, 0], angular_velocity: 3.0}}
+  - {name: box_b, shape: box, center: [1.05, 0.25, 0.5], size: [0.1, 0.45, 0.4],
+     motion: {type: rotate, axis: [0, 1, 0], angular_velocity: -3.0}}
+camera: {position: [0.75, 1.35, 2.3], look_at: [0.75, 0.15, 0.5], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
+screen: {resolution: [400, 300], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
+foam: {enabled: true, every_step: false, gamma: 1.0e-4, beta: 0.1, weber_scale: 1.0,
+       max_per_triangle: 16, max_particles: 2000000, lifetime: [1.5, 3.0]}
+denoiser: {kind: network, checkpoint: default}
+output: {dir: out/two_boxes, usd: true, maps: false, preview: false}

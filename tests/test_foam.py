@@ -1,0 +1,472 @@
+"""Foam stage: candidates (Eq 12), marching squares, 3D triangles (Eq 9-10), Weber emission,
+foam dynamics and the preview render (Eq 13), against NumPy references and invariants."""
+import importlib.util
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import warp as wp
+
+from foam_warp.foam.state import TriangleState
+from foam_warp.foam.system import BUBBLE_DRAG, BUBBLE_RISE, AIR_DRAG, FoamSystem
+from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, write_preview
+from foam_warp.kernels import foam_emit, marching_squares
+from foam_warp.kernels.common import AIR, FLUID
+from foam_warp.sim.grid import Grid
+
+H_SPACING = 2.0
+# Area (in cells) that marching squares with midpoint vertices fills, per number of inside
+# corners; two inside corners count 1/2 when adjacent and 3/4 when diagonal (saddle, connected).
+CASE_AREA = {0: 0.0, 1: 0.125, 3: 0.875, 4: 1.0}
+CASE_TRIS = {0: 0, 1: 1, 3: 3, 4: 2}
+
+
+def look_at(eye, target, up):
+    f = np.asarray(target, float) - np.asarray(eye, float)
+    f /= np.linalg.norm(f)
+    s = np.cross(f, up)
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
+    m[:3, 3] = -m[:3, :3] @ np.asarray(eye, float)
+    return m
+
+
+def perspective(fov_deg, aspect, near, far):
+    t = 1.0 / np.tan(np.radians(fov_deg) / 2.0)
+    m = np.zeros((4, 4))
+    m[0, 0], m[1, 1] = t / aspect, t
+    m[2, 2], m[2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
+    m[3, 2] = -1.0
+    return m
+
+
+def make_camera(nx=40, ny=30, h=H_SPACING, eye=(0.5, 0.5, 2.5), target=(0.5, 0.5, 0.5)):
+    """A stand-in for foam_warp.screen.camera.Camera with the attributes the foam stage reads."""
+    width, height = nx * h, ny * h
+    P = perspective(45.0, width / height, 0.05, 20.0) @ look_at(eye, target, (0.0, 1.0, 0.0))
+    Q = np.linalg.inv(P)
+    return SimpleNamespace(
+        width=width, height=height, nodes=(nx, ny), spacing=h, P=P, Q=Q,
+        P_wp=wp.mat44(*P.astype(np.float32).ravel()), Q_wp=wp.mat44(*Q.astype(np.float32).ravel()),
+    )
+
+
+def np_project(P, W, H, x):
+    p = P @ np.append(x, 1.0)
+    return np.array([W * (0.5 + 0.5 * p[0] / p[3]), H * (0.5 + 0.5 * p[1] / p[3]), p[2]])
+
+
+def np_unproject(Q, W, H, xp, yp, zp):
+    X, Y = 2.0 * xp / W - 1.0, 2.0 * yp / H - 1.0
+    w = (1.0 - Q[3, 2] * zp) / (Q[3, 0] * X + Q[3, 1] * Y + Q[3, 3])
+    return (Q @ np.array([X * w, Y * w, zp, w]))[:3]
+
+
+def np_ms_reference(c):
+    """Area (cells) and triangle count marching squares must give for binary lattice ``c``."""
+    a, b = c[:-1, :-1] > 0.5, c[:-1, 1:] > 0.5
+    d, e = c[1:, :-1] > 0.5, c[1:, 1:] > 0.5
+    k = a.astype(int) + b + d + e
+    diagonal = (k == 2) & (a == e)
+    area = np.zeros(k.shape)
+    tris = np.zeros(k.shape, int)
+    for n in (0, 1, 3, 4):
+        area[k == n] = CASE_AREA[n]
+        tris[k == n] = CASE_TRIS[n]
+    area[(k == 2) & ~diagonal] = 0.5
+    tris[(k == 2) & ~diagonal] = 2
+    area[diagonal] = 0.75
+    tris[diagonal] = 4
+    return area, tris
+
+
+def run_marching(c, device, h=H_SPACING):
+    ny, nx = c.shape
+    t = TriangleState.allocate(nx, ny, device)
+    cand = wp.array(c.astype(np.float32), dtype=float, device=device)
+    marching_squares.marching_squares(cand, h, t.cell_tris, t.cell_offset, t.tri_xy, t.tri_count)
+    n = int(t.tri_count.numpy()[0])
+    return t, t.tri_xy.numpy()[:n].reshape(n, 3, 2)
+
+
+def signed_areas(tri):
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def test_candidates_match_numpy(device):
+    rng = np.random.default_rng(1)
+    shape = (23, 31)
+    mask = (rng.random(shape) > 0.3).astype(np.float32)
+    accel = rng.random(shape).astype(np.float32) * 2e-4
+    curv = (rng.random(shape).astype(np.float32) - 0.5)
+    out = wp.zeros(shape, dtype=float, device=device)
+    marching_squares.compute_candidates(
+        wp.array(mask, device=device), wp.array(accel, device=device), wp.array(curv, device=device),
+        1e-4, 0.1, out,
+    )
+    ref = ((mask > 0.5) & (accel > 1e-4) & (curv > 0.1)).astype(np.float32)
+    np.testing.assert_array_equal(out.numpy(), ref)
+    assert 0 < ref.sum() < ref.size
+
+
+def test_disc_area_within_two_percent(device):
+    n, r = 130, 60.0
+    j, i = np.mgrid[0:n, 0:n]
+    c = ((i - 64.3) ** 2 + (j - 64.7) ** 2 <= r * r).astype(np.float32)
+    _, tri = run_marching(c, device)
+    area = signed_areas(tri)
+    assert np.all(area > 0.0)
+    total = area.sum() / H_SPACING**2
+    assert abs(total - np.pi * r * r) <= 0.02 * np.pi * r * r
+    ref_area, ref_tris = np_ms_reference(c)
+    assert tri.shape[0] == ref_tris.sum()
+    assert total == pytest.approx(ref_area.sum(), rel=1e-5)
+
+
+def test_empty_map_gives_no_triangles(device):
+    _, tri = run_marching(np.zeros((17, 21), np.float32), device)
+    assert tri.shape[0] == 0
+
+
+def test_every_case_per_cell_area_order_and_orientation(device):
+    rng = np.random.default_rng(7)
+    c = (rng.random((19, 24)) > 0.5).astype(np.float32)
+    t, tri = run_marching(c, device)
+    ref_area, ref_tris = np_ms_reference(c)
+    assert tri.shape[0] == ref_tris.sum()
+    # triangles come cell by cell in row-major order, each inside its own cell
+    cells = np.repeat(np.arange(ref_tris.size), ref_tris.ravel())
+    cj, ci = np.divmod(cells, c.shape[1] - 1)
+    g = tri / H_SPACING
+    assert np.all(g[..., 0] >= ci[:, None] - 1e-6) and np.all(g[..., 0] <= ci[:, None] + 1 + 1e-6)
+    assert np.all(g[..., 1] >= cj[:, None] - 1e-6) and np.all(g[..., 1] <= cj[:, None] + 1 + 1e-6)
+    area = signed_areas(tri)
+    assert np.all(area > 0.0)
+    per_cell = np.bincount(cells, weights=area, minlength=ref_tris.size) / H_SPACING**2
+    np.testing.assert_allclose(per_cell, ref_area.ravel(), atol=1e-5)
+    _, again = run_marching(c, device)
+    np.testing.assert_array_equal(tri, again)
+
+
+def test_lift_triangles_match_numpy_inverse(device):
+    if importlib.util.find_spec("foam_warp.kernels.unproject") is None:
+        pytest.skip("kernels/unproject.py (Eq 9-10, screen stage) is not in this checkout yet")
+    cam = make_camera(nx=24, ny=20)
+    ny, nx = 20, 24
+    j, i = np.mgrid[0:ny, 0:nx]
+    depth = (2.0 + 0.01 * i + 0.02 * j).astype(np.float32)
+    mask = np.ones((ny, nx), np.float32)
+    mask[:, 15:] = 0.0
+    depth[:, 15:] = 1.0e6  # uncovered nodes carry garbage: vertices next to them use the covered depth
+    c = np.zeros((ny, nx), np.float32)
+    c[4:12, 3:15] = 1.0
+    t, tri = run_marching(c, device)
+    foam_emit.lift_triangles(
+        t.tri_xy, t.tri_count, wp.array(depth, device=device), wp.array(mask, device=device),
+        cam.spacing, cam.Q_wp, cam.width, cam.height, t.tri_world,
+    )
+    world = t.tri_world.numpy()[: tri.shape[0]]
+    for k in range(tri.shape[0]):
+        for v in range(3):
+            xp, yp = tri[k, v]
+            gx, gy = xp / cam.spacing, yp / cam.spacing
+            zp = 2.0 + 0.01 * min(gx, 14.0) + 0.02 * gy
+            ref = np_unproject(cam.Q, cam.width, cam.height, xp, yp, zp)
+            np.testing.assert_allclose(world[k, v], ref, rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(np_project(cam.P, cam.width, cam.height, world[k, v]), [xp, yp, zp],
+                                       rtol=1e-4, atol=1e-3)
+    assert np.any(tri[..., 0] == 14.5 * cam.spacing)
+
+
+def uniform_fields(grid, device, u=(0.0, 0.0, 0.0), fluid_below=None):
+    """A hand-made GridState: constant face velocities; FLUID cells below y = fluid_below."""
+    nx, ny, nz = grid.shape
+    cell = np.zeros(grid.shape, np.int32)
+    if fluid_below is not None:
+        yc = grid.lower[1] + grid.dx * (np.arange(ny) + 0.5)
+        cell[:, yc < fluid_below, :] = FLUID
+    return SimpleNamespace(
+        face_u=wp.array(np.full(grid.u_shape, u[0], np.float32), device=device),
+        face_v=wp.array(np.full(grid.v_shape, u[1], np.float32), device=device),
+        face_w=wp.array(np.full(grid.w_shape, u[2], np.float32), device=device),
+        cell_type=wp.array(cell, dtype=wp.int32, device=device),
+    )
+
+
+def foam_config(**kw):
+    base = dict(enabled=True, every_step=False, gamma=1e-4, beta=0.1, weber_scale=1.0,
+                max_per_triangle=16, max_particles=4096, lifetime=(0.2, 0.4))
+    base.update(kw)
+    return SimpleNamespace(**base)
+
+
+GRID = Grid.from_domain((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 16)
+
+
+def set_triangles(system, tris, device):
+    """Put world-space triangles (n, 3, 3) into the system, as the lifting stage would."""
+    t = system.triangles
+    n = tris.shape[0]
+    world = np.zeros((t.tri_capacity, 3, 3), np.float32)
+    world[:n] = tris
+    t.tri_world.assign(wp.array(world, dtype=wp.vec3, device=device))
+    t.tri_count.assign(wp.array([n], dtype=wp.int32, device=device))
+
+
+def weber_s(tris, speed, scale=1.0):
+    e1, e2 = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    we = foam_emit.WATER_DENSITY * speed**2 * np.sqrt(2.0 * area) / foam_emit.SURFACE_TENSION
+    return scale * we / foam_emit.WEBER_REFERENCE
+
+
+def right_triangles(n, leg, z=0.5, x0=0.1, y0=0.6):
+    tris = np.zeros((n, 3, 3), np.float32)
+    for k in range(n):
+        o = np.array([x0 + 0.7 * (k % 7) / 7.0, y0, z + 0.3 * (k // 7) / max(1, n // 7)], np.float32)
+        tris[k] = [o, o + [leg, 0, 0], o + [0, leg, 0]]
+    return tris
+
+
+def test_weber_counts_match_numpy(device):
+    cam = make_camera()
+    cfg = foam_config(max_per_triangle=5)
+    system = FoamSystem(cfg, GRID, cam, seed=3, device=device)
+    speed = 1.7
+    fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0))
+    legs = np.array([0.001, 0.002, 0.004, 0.007, 0.01, 0.02, 0.05], np.float32)
+    tris = np.concatenate([right_triangles(1, leg, x0=0.1 + 0.1 * k) for k, leg in enumerate(legs)])
+    set_triangles(system, tris, device)
+    t = system.triangles
+    foam_emit.weber_counts(t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
+                           GRID.dx, 1.0, 5, 3, 0, t.tri_emit)
+    n = t.tri_emit.numpy()
+    s = weber_s(tris, speed)
+    lo = np.minimum(np.floor(s * (1 - 1e-5)), 5)
+    hi = np.minimum(np.floor(s * (1 + 1e-5)) + 1, 5)
+    assert np.all(n[: len(legs)] >= lo) and np.all(n[: len(legs)] <= hi)
+    assert np.all(n[len(legs):] == 0)
+    assert n[len(legs) - 1] == 5  # capped
+    # stochastic rounding is unbiased: many equal triangles average to s
+    many = right_triangles(700, 0.004)
+    set_triangles(system, many, device)
+    foam_emit.weber_counts(t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
+                           GRID.dx, 0.3, 5, 3, 1, t.tri_emit)
+    s_many = weber_s(many[:1], speed, 0.3)[0]
+    counts = t.tri_emit.numpy()[:700]
+    assert set(np.unique(counts)) <= {int(np.floor(s_many)), int(np.floor(s_many)) + 1}
+    frac = s_many - np.floor(s_many)
+    assert abs(counts.mean() - s_many) < 4.0 * np.sqrt(frac * (1 - frac) / 700)
+
+
+def emit_once(device, seed=5, frame=0, max_particles=4096, n_tri=60, leg=0.01, speed=1.0):
+    cam = make_camera()
+    system = FoamSystem(foam_config(max_particles=max_particles), GRID, cam, seed=seed, device=device)
+    fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0), fluid_below=0.5)
+    tris = right_triangles(n_tri, leg)
+    set_triangles(system, tris, device)
+    system.emit_on_triangles(fields, frame)
+    return system, fields, tris
+
+
+def test_emission_positions_ids_and_lifetimes(device):
+    system, _, tris = emit_once(device)
+    stats = system.frame_stats()
+    out = system.host_arrays()
+    n = out["positions"].shape[0]
+    assert n == stats["foam_count"] == stats["foam_emitted"] > 0
+    assert stats["foam_dropped_total"] == 0
+    counts = system.triangles.tri_emit.numpy()[: tris.shape[0]]
+    owner = np.repeat(np.arange(tris.shape[0]), counts)
+    a, b, c = (tris[owner, k].astype(np.float64) for k in range(3))
+    p = out["positions"].astype(np.float64)
+    # barycentric coordinates of each particle in its own triangle
+    m = np.stack([b - a, c - a], axis=2)
+    lam, *_ = zip(*[np.linalg.lstsq(m[k], p[k] - a[k], rcond=None) for k in range(n)])
+    lam = np.array(lam)
+    assert np.all(lam >= -1e-4) and np.all(lam.sum(axis=1) <= 1 + 1e-4)
+    np.testing.assert_allclose(np.linalg.norm((m @ lam[:, :, None])[..., 0] - (p - a), axis=1), 0, atol=1e-5)
+    np.testing.assert_array_equal(out["ids"], np.arange(n))
+    lifetime = system.foam.foam_lifetime.numpy()[:n]
+    assert np.all(lifetime >= 0.2) and np.all(lifetime <= 0.4)
+    np.testing.assert_allclose(out["velocities"], np.tile([1.0, 0.0, 0.0], (n, 1)), atol=1e-6)
+    np.testing.assert_array_equal(out["kinds"], 0)  # y = 0.6 over fluid below 0.5: air, no fluid neighbour
+
+
+def test_same_seed_same_foam_different_seed_different(device):
+    a, _, _ = emit_once(device, seed=11, frame=4)
+    b, _, _ = emit_once(device, seed=11, frame=4)
+    c, _, _ = emit_once(device, seed=12, frame=4)
+    d, _, _ = emit_once(device, seed=11, frame=5)
+    ha, hb, hc, hd = (s.host_arrays() for s in (a, b, c, d))
+    for key in ("positions", "velocities", "ids", "kinds", "scales"):
+        np.testing.assert_array_equal(ha[key], hb[key])
+    np.testing.assert_array_equal(a.foam.foam_lifetime.numpy(), b.foam.foam_lifetime.numpy())
+    for other in (hc, hd):
+        n = min(len(ha["positions"]), len(other["positions"]))
+        assert not np.array_equal(ha["positions"][:n], other["positions"][:n])
+
+
+def test_counts_never_exceed_capacity(device):
+    system, fields, tris = emit_once(device, max_particles=50, n_tri=40, leg=0.02, speed=2.0)
+    s1 = system.frame_stats()
+    assert s1["foam_requested"] > 50
+    assert s1["foam_count"] == 50 and s1["foam_emitted"] == 50
+    assert s1["foam_dropped_total"] == s1["foam_requested"] - 50 > 0
+    system.emit_on_triangles(fields, 1)
+    s2 = system.frame_stats()
+    assert s2["foam_count"] == 50 and s2["foam_emitted"] == 0
+    assert s2["foam_dropped_total"] == s1["foam_dropped_total"] + s2["foam_requested"]
+    np.testing.assert_array_equal(system.host_arrays()["ids"], np.arange(50))
+
+
+def test_foam_dies_out_after_emission_stops(device):
+    system, fields, _ = emit_once(device)
+    emitted = system.frame_stats()["foam_count"]
+    dt = 0.01
+    steps_young = int(0.2 / dt) - 2
+    for _ in range(steps_young):
+        system.advance(dt, fields, None, None)
+    assert system.frame_stats()["foam_count"] == emitted
+    ages = system.foam.foam_age.numpy()[:emitted]
+    np.testing.assert_allclose(ages, steps_young * dt, rtol=1e-4)
+    for _ in range(int(0.4 / dt) + 2 - steps_young):
+        system.advance(dt, fields, None, None)
+    s = system.frame_stats()
+    assert s["foam_count"] == 0 and s["foam_expired_total"] == emitted
+
+
+def test_compaction_keeps_survivors_in_order(device):
+    system, fields, _ = emit_once(device)
+    n = system.frame_stats()["foam_count"]
+    lifetime = system.foam.foam_lifetime.numpy()
+    ids = system.foam.foam_id.numpy()[:n]
+    dt = 0.3 - 1e-3
+    system.advance(dt, fields, None, None)
+    keep = lifetime[:n] > dt
+    assert 0 < keep.sum() < n
+    out = system.host_arrays()
+    np.testing.assert_array_equal(out["ids"], ids[keep])
+    np.testing.assert_allclose(out["scales"], 1.0 - dt / lifetime[:n][keep], rtol=1e-5)
+
+
+def put_particles(system, x, v, device, lifetime=10.0):
+    f = system.foam
+    n = len(x)
+    x_all = np.zeros((f.capacity, 3), np.float32)
+    v_all = np.zeros((f.capacity, 3), np.float32)
+    x_all[:n], v_all[:n] = x, v
+    f.foam_x.assign(wp.array(x_all, dtype=wp.vec3, device=device))
+    f.foam_v.assign(wp.array(v_all, dtype=wp.vec3, device=device))
+    f.foam_lifetime.fill_(lifetime)
+    f.foam_age.zero_()
+    f.foam_id.assign(wp.array(np.arange(f.capacity), dtype=wp.int64, device=device))
+    f.foam_count.assign(wp.array([n], dtype=wp.int32, device=device))
+
+
+def test_spray_falls_bubbles_rise_surface_follows(device):
+    system = FoamSystem(foam_config(max_particles=64), GRID, make_camera(), seed=0, device=device)
+    fields = uniform_fields(GRID, device, fluid_below=0.5)
+    x0 = np.array([[0.5, 0.9, 0.5], [0.5, 0.2, 0.5], [0.3, 0.53, 0.4]], np.float32)
+    put_particles(system, x0, np.zeros_like(x0), device)
+    dt, steps = 0.01, 10
+    for _ in range(steps):
+        system.advance(dt, fields, None, None)
+    out = system.host_arrays()
+    np.testing.assert_array_equal(out["kinds"], [0, 2, 1])
+    # NumPy references of the three update rules
+    vs, ys, vb, yb = 0.0, 0.9, 0.0, 0.2
+    for _ in range(steps):
+        vs = (vs - 9.81 * dt) / (1.0 + AIR_DRAG * dt)
+        ys += vs * dt
+        vb = BUBBLE_RISE + (vb - BUBBLE_RISE) * np.exp(-BUBBLE_DRAG * dt)
+        yb += vb * dt
+    x, v = out["positions"], out["velocities"]
+    assert v[0, 1] < 0 and x[0, 1] < 0.9
+    assert v[1, 1] > 0 and x[1, 1] > 0.2
+    np.testing.assert_allclose([v[0, 1], x[0, 1], v[1, 1], x[1, 1]], [vs, ys, vb, yb], rtol=1e-4)
+    np.testing.assert_allclose(x[2], x0[2], atol=1e-6)
+    np.testing.assert_allclose(x[:, [0, 2]], x0[:, [0, 2]], atol=1e-6)
+
+
+def test_surface_foam_follows_grid_velocity(device):
+    system = FoamSystem(foam_config(max_particles=8), GRID, make_camera(), seed=0, device=device)
+    fields = uniform_fields(GRID, device, u=(0.3, 0.0, -0.2), fluid_below=0.5)
+    x0 = np.array([[0.3, 0.47, 0.4]], np.float32)
+    put_particles(system, x0, np.zeros_like(x0), device)
+    for _ in range(5):
+        system.advance(0.02, fields, None, None)
+    out = system.host_arrays()
+    assert out["kinds"][0] == 1
+    np.testing.assert_allclose(out["positions"][0], x0[0] + 0.1 * np.array([0.3, 0.0, -0.2]), atol=1e-5)
+    np.testing.assert_allclose(out["velocities"][0], [0.3, 0.0, -0.2], atol=1e-6)
+
+
+def test_foam_stays_in_domain(device):
+    system = FoamSystem(foam_config(max_particles=8), GRID, make_camera(), seed=0, device=device)
+    fields = uniform_fields(GRID, device)
+    x0 = np.array([[0.02, 0.05, 0.98]], np.float32)
+    put_particles(system, x0, np.array([[-5.0, -5.0, 5.0]], np.float32), device)
+    for _ in range(5):
+        system.advance(0.02, fields, None, None)
+    x = system.host_arrays()["positions"]
+    assert np.all(x >= 0.0) and np.all(x <= 1.0)
+
+
+def test_no_foam_inside_solids(device, tmp_path):
+    for mod in ("foam_warp.sim.solids", "foam_warp.scene.schema", "foam_warp.kernels.boundary"):
+        if importlib.util.find_spec(mod) is None:
+            pytest.skip(f"{mod} (solids stage) is not in this checkout yet")
+    from foam_warp.scene.schema import SolidConfig
+    from foam_warp.sim.solids import SolidSet
+
+    center, radius = np.array([0.5, 0.5, 0.5]), 0.2
+    solid = SolidConfig.model_validate_json(json.dumps(
+        {"name": "ball", "shape": "sphere", "center": center.tolist(), "radius": radius, "motion": {"type": "static"}}
+    ))
+    solids = SolidSet([solid], GRID, device, tmp_path)
+    system = FoamSystem(foam_config(max_particles=512), GRID, make_camera(), seed=0, device=device)
+    fields = uniform_fields(GRID, device, fluid_below=0.5)
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(300, 3))
+    x0 = center + d / np.linalg.norm(d, axis=1, keepdims=True) * radius * rng.random((300, 1)) ** (1 / 3) * 0.95
+    put_particles(system, x0.astype(np.float32), np.zeros((300, 3), np.float32), device)
+    sim_time = wp.zeros(1, dtype=float, device=device)
+    system.advance(0.01, fields, solids, sim_time)
+    x = system.host_arrays()["positions"]
+    assert len(x) == 300
+    assert np.all(np.linalg.norm(x - center, axis=1) >= radius - 1e-4)
+
+
+def test_preview_one_particle_blends_three_by_three(device, tmp_path):
+    cam = make_camera(nx=20, ny=15)
+    target = np.array([0.55, 0.47, 0.5])
+    xp, yp, _ = np_project(cam.P, cam.width, cam.height, target)
+    col, row = int(np.floor(xp)), cam.ny - 1 if False else int(cam.height) - 1 - int(np.floor(yp))
+    renderer = PreviewRenderer(cam, device, background=(0.1, 0.1, 0.1))
+    one = wp.array(np.array([target], np.float32), dtype=wp.vec3, device=device)
+    count = wp.array([1], dtype=wp.int32, device=device)
+    img = renderer.render(one, count)
+    assert img.shape == (int(cam.height), int(cam.width), 3)
+    expect = np.round(255 * (ALPHA * np.array(WATER_COLOR) + (1 - ALPHA) * 0.1)).astype(np.uint8)
+    block = np.zeros(img.shape[:2], bool)
+    block[row - 1: row + 2, col - 1: col + 2] = True
+    np.testing.assert_array_equal(img[block], np.tile(expect, (9, 1)))
+    np.testing.assert_array_equal(img[~block], np.full(((~block).sum(), 3), round(255 * 0.1), np.uint8))
+    # water once then foam twice on the same pixels, in any order
+    foam = wp.array(np.array([target, target], np.float32), dtype=wp.vec3, device=device)
+    img2 = renderer.render(one, count, foam, wp.array([2], dtype=wp.int32, device=device))
+    c = ALPHA * np.array(WATER_COLOR) + (1 - ALPHA) * 0.1
+    for _ in range(2):
+        c = ALPHA * np.array(FOAM_COLOR) + (1 - ALPHA) * c
+    np.testing.assert_array_equal(img2[row, col], np.round(255 * c).astype(np.uint8))
+    path = tmp_path / "preview" / "0001.png"
+    write_preview(path, img2)
+    from PIL import Image
+
+    np.testing.assert_array_equal(np.asarray(Image.open(path)), img2)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["0001.png"]

@@ -1,0 +1,1 @@
+"""Training of the map denoiser: data generation from Warp simulations, dataset, training, evaluation."""
