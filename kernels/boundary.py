@@ -10,9 +10,11 @@ its motion gives at time ``t`` (seconds):
   rotation is applied on top of the rest rotation), held at the first and last keys.
 
 Signed distances (negative inside) in the local frame: box (exact, half extents), sphere,
-capped cylinder along local y, and closed triangle meshes (``wp.Mesh``, sign from the
-angle-weighted pseudo normal of Baerentzen & Aanaes 2005, or from the generalised winding
-number of Barill et al. 2018 for meshes that are not closed). The solids' union is the
+capped cylinder along local y, and triangle meshes (``wp.Mesh``; the sign comes from a vote
+of three axis-aligned rays for closed meshes, or from the generalised winding number of
+Barill et al. 2018 for meshes that are not closed; the angle-weighted pseudo normal of
+``mesh_query_point_sign_normal`` gives wrong signs at points equidistant from two walls,
+such as the middle of a corridor). The solids' union is the
 minimum distance; its velocity is the rigid velocity ``v + omega x (x - c)`` of the
 nearest solid. Boundary conditions follow Bridson, "Fluid Simulation for Computer
 Graphics" (2nd ed., ch. 5): solid faces carry the solid's normal velocity.
@@ -31,7 +33,7 @@ MOTION_ROTATE = wp.constant(1)
 MOTION_TRANSLATE = wp.constant(2)
 MOTION_KEYFRAMES = wp.constant(3)
 
-MESH_SIGN_NORMAL = wp.constant(0)
+MESH_SIGN_RAYS = wp.constant(0)
 MESH_SIGN_WINDING = wp.constant(1)
 
 FAR = wp.constant(1.0e10)
@@ -223,7 +225,7 @@ def sdf_mesh(mesh: wp.uint64, sign_mode: int, reach: float, p: wp.vec3):
     if sign_mode == MESH_SIGN_WINDING:
         q = wp.mesh_query_point_sign_winding_number(mesh, p, reach)
     else:
-        q = wp.mesh_query_point_sign_normal(mesh, p, reach)
+        q = wp.mesh_query_point(mesh, p, reach)
     if not q.result:
         return reach, wp.vec3(0.0, 1.0, 0.0)
     c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)

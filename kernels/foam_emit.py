@@ -32,12 +32,11 @@ the n_t after the live particles: slot = count + offset_t + k; slots past the ca
 (``foam.max_particles``) are dropped and counted, never written. Ids are next_id + offset_t + k for
 the written particles, so they are unique, contiguous per call and stable over the particle's life.
 """
-import functools
-
 import warp as wp
 
 from .common import hash_u32, sample_velocity
 from .foam_advect import classify
+from .unproject import unproject
 
 WATER_DENSITY = 1000.0
 SURFACE_TENSION = 0.0728
@@ -84,32 +83,24 @@ def covered_depth(depth_f: wp.array2d[float], mask: wp.array2d[float], h: float,
     return best_z
 
 
-@functools.cache
-def lift_triangles_kernel():
-    """The lifting kernel, built on first use: it calls ``unproject`` (Eq 9-10) of
-    kernels/unproject.py, owned by the screen stage."""
-    from .unproject import unproject
-
-    @wp.kernel(module="unique")
-    def lift_triangles(
-        tri_xy: wp.array2d[wp.vec2],
-        tri_count: wp.array[wp.int32],
-        depth_f: wp.array2d[float],
-        mask: wp.array2d[float],
-        h: float,
-        Q: wp.mat44,
-        W: float,
-        H: float,
-        tri_world: wp.array2d[wp.vec3],
-    ):
-        t, v = wp.tid()
-        if t >= tri_count[0]:
-            return
-        p = tri_xy[t, v]
-        zp = covered_depth(depth_f, mask, h, p[0], p[1])
-        tri_world[t, v] = unproject(Q, W, H, p[0], p[1], zp)
-
-    return lift_triangles
+@wp.kernel
+def lift_triangles_kernel(
+    tri_xy: wp.array2d[wp.vec2],
+    tri_count: wp.array[wp.int32],
+    depth_f: wp.array2d[float],
+    mask: wp.array2d[float],
+    h: float,
+    Q: wp.mat44,
+    W: float,
+    H: float,
+    tri_world: wp.array2d[wp.vec3],
+):
+    t, v = wp.tid()
+    if t >= tri_count[0]:
+        return
+    p = tri_xy[t, v]
+    zp = covered_depth(depth_f, mask, h, p[0], p[1])
+    tri_world[t, v] = unproject(Q, W, H, p[0], p[1], zp)
 
 
 def lift_triangles(tri_xy, tri_count, depth_f, mask, h: float, Q, W: float, H: float, tri_world) -> None:
@@ -117,7 +108,7 @@ def lift_triangles(tri_xy, tri_count, depth_f, mask, h: float, Q, W: float, H: f
     if tri_xy.shape[0] == 0:
         return
     wp.launch(
-        lift_triangles_kernel(),
+        lift_triangles_kernel,
         dim=(tri_xy.shape[0], 3),
         inputs=[tri_xy, tri_count, depth_f, mask, float(h), Q, float(W), float(H)],
         outputs=[tri_world],

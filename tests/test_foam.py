@@ -1,6 +1,5 @@
 """Foam stage: candidates (Eq 12), marching squares, 3D triangles (Eq 9-10), Weber emission,
 foam dynamics and the preview render (Eq 13), against NumPy references and invariants."""
-import importlib.util
 import json
 from types import SimpleNamespace
 
@@ -10,9 +9,13 @@ import warp as wp
 
 from foam_warp.foam.state import TriangleState
 from foam_warp.foam.system import BUBBLE_DRAG, BUBBLE_RISE, AIR_DRAG, FoamSystem
-from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, write_preview
+from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, render_preview, write_preview
 from foam_warp.kernels import foam_emit, marching_squares
-from foam_warp.kernels.common import AIR, FLUID
+from foam_warp.kernels.common import FLUID
+from foam_warp.scene.schema import SolidConfig
+from foam_warp.screen.camera import Camera
+from foam_warp.screen.maps import MapState
+from foam_warp.sim.solids import SolidSet
 from foam_warp.sim.grid import Grid
 
 H_SPACING = 2.0
@@ -22,35 +25,10 @@ CASE_AREA = {0: 0.0, 1: 0.125, 3: 0.875, 4: 1.0}
 CASE_TRIS = {0: 0, 1: 1, 3: 3, 4: 2}
 
 
-def look_at(eye, target, up):
-    f = np.asarray(target, float) - np.asarray(eye, float)
-    f /= np.linalg.norm(f)
-    s = np.cross(f, up)
-    s /= np.linalg.norm(s)
-    u = np.cross(s, f)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
-    m[:3, 3] = -m[:3, :3] @ np.asarray(eye, float)
-    return m
-
-
-def perspective(fov_deg, aspect, near, far):
-    t = 1.0 / np.tan(np.radians(fov_deg) / 2.0)
-    m = np.zeros((4, 4))
-    m[0, 0], m[1, 1] = t / aspect, t
-    m[2, 2], m[2, 3] = (far + near) / (near - far), 2.0 * far * near / (near - far)
-    m[3, 2] = -1.0
-    return m
-
-
 def make_camera(nx=40, ny=30, h=H_SPACING, eye=(0.5, 0.5, 2.5), target=(0.5, 0.5, 0.5)):
-    """A stand-in for foam_warp.screen.camera.Camera with the attributes the foam stage reads."""
-    width, height = nx * h, ny * h
-    P = perspective(45.0, width / height, 0.05, 20.0) @ look_at(eye, target, (0.0, 1.0, 0.0))
-    Q = np.linalg.inv(P)
-    return SimpleNamespace(
-        width=width, height=height, nodes=(nx, ny), spacing=h, P=P, Q=Q,
-        P_wp=wp.mat44(*P.astype(np.float32).ravel()), Q_wp=wp.mat44(*Q.astype(np.float32).ravel()),
+    return Camera(
+        SimpleNamespace(position=eye, look_at=target, up=(0.0, 1.0, 0.0), fov_deg=45.0, near=0.05, far=20.0),
+        SimpleNamespace(resolution=(nx, ny), spacing=h),
     )
 
 
@@ -153,8 +131,6 @@ def test_every_case_per_cell_area_order_and_orientation(device):
 
 
 def test_lift_triangles_match_numpy_inverse(device):
-    if importlib.util.find_spec("foam_warp.kernels.unproject") is None:
-        pytest.skip("kernels/unproject.py (Eq 9-10, screen stage) is not in this checkout yet")
     cam = make_camera(nx=24, ny=20)
     ny, nx = 20, 24
     j, i = np.mgrid[0:ny, 0:nx]
@@ -273,6 +249,35 @@ def emit_once(device, seed=5, frame=0, max_particles=4096, n_tri=60, leg=0.01, s
     return system, fields, tris
 
 
+def test_emit_from_maps_puts_foam_on_the_surface(device):
+    """Steps 8-11 end to end: a disc of fast, curved water on a depth map of constant view depth
+    2 m (the world plane z = 0.5 facing the camera) gives foam on that plane, inside the disc."""
+    nx, ny = 40, 30
+    cam = make_camera(nx=nx, ny=ny)
+    j, i = np.mgrid[0:ny, 0:nx]
+    disc = (i - 20.0) ** 2 + (j - 15.0) ** 2 <= 8.0**2
+    mask = np.ones((ny, nx), np.float32)
+    mask[:, :3] = 0.0
+    z_clip = np.float32(cam.depth_scale * 2.0 + cam.depth_offset)
+    maps = MapState.allocate(nx, ny, device)
+    maps.mask.assign(wp.array(mask, device=device))
+    maps.depth_f.assign(wp.array(np.where(mask > 0, z_clip, np.inf).astype(np.float32), device=device))
+    maps.accel_f.assign(wp.array(np.where(disc, 0.5, 1e-5).astype(np.float32), device=device))
+    maps.curvature.assign(wp.array(np.where(disc | (i < 10), 1.0, 0.0).astype(np.float32), device=device))
+    fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.6)
+    system = FoamSystem(foam_config(weber_scale=20.0), GRID, cam, seed=1, device=device)
+    system.emit(maps, fields, frame=3)
+    np.testing.assert_array_equal(maps.candidate.numpy(), disc.astype(np.float32))
+    stats = system.frame_stats()
+    assert stats["foam_triangles"] == np_ms_reference(disc.astype(np.float32))[1].sum()
+    x = system.host_arrays()["positions"]
+    assert stats["foam_count"] == len(x) > 0
+    np.testing.assert_allclose(x[:, 2], 0.5, atol=1e-4)
+    xp, yp, zp, _ = cam.project_points(x)
+    r = np.hypot(xp / cam.spacing - 20.0, yp / cam.spacing - 15.0)
+    assert np.all(r <= 8.5 + 1e-3)
+
+
 def test_emission_positions_ids_and_lifetimes(device):
     system, _, tris = emit_once(device)
     stats = system.frame_stats()
@@ -343,8 +348,8 @@ def test_foam_dies_out_after_emission_stops(device):
 def test_compaction_keeps_survivors_in_order(device):
     system, fields, _ = emit_once(device)
     n = system.frame_stats()["foam_count"]
-    lifetime = system.foam.foam_lifetime.numpy()
-    ids = system.foam.foam_id.numpy()[:n]
+    lifetime = system.foam.foam_lifetime.numpy().copy()
+    ids = system.foam.foam_id.numpy()[:n].copy()
     dt = 0.3 - 1e-3
     system.advance(dt, fields, None, None)
     keep = lifetime[:n] > dt
@@ -418,12 +423,6 @@ def test_foam_stays_in_domain(device):
 
 
 def test_no_foam_inside_solids(device, tmp_path):
-    for mod in ("foam_warp.sim.solids", "foam_warp.scene.schema", "foam_warp.kernels.boundary"):
-        if importlib.util.find_spec(mod) is None:
-            pytest.skip(f"{mod} (solids stage) is not in this checkout yet")
-    from foam_warp.scene.schema import SolidConfig
-    from foam_warp.sim.solids import SolidSet
-
     center, radius = np.array([0.5, 0.5, 0.5]), 0.2
     solid = SolidConfig.model_validate_json(json.dumps(
         {"name": "ball", "shape": "sphere", "center": center.tolist(), "radius": radius, "motion": {"type": "static"}}
@@ -444,9 +443,10 @@ def test_no_foam_inside_solids(device, tmp_path):
 
 def test_preview_one_particle_blends_three_by_three(device, tmp_path):
     cam = make_camera(nx=20, ny=15)
-    target = np.array([0.55, 0.47, 0.5])
+    target = np.array([0.53, 0.47, 0.5])
     xp, yp, _ = np_project(cam.P, cam.width, cam.height, target)
-    col, row = int(np.floor(xp)), cam.ny - 1 if False else int(cam.height) - 1 - int(np.floor(yp))
+    assert 0.1 < xp % 1.0 < 0.9 and 0.1 < yp % 1.0 < 0.9
+    col, row = int(np.floor(xp)), int(cam.height) - 1 - int(np.floor(yp))
     renderer = PreviewRenderer(cam, device, background=(0.1, 0.1, 0.1))
     one = wp.array(np.array([target], np.float32), dtype=wp.vec3, device=device)
     count = wp.array([1], dtype=wp.int32, device=device)
@@ -464,6 +464,14 @@ def test_preview_one_particle_blends_three_by_three(device, tmp_path):
     for _ in range(2):
         c = ALPHA * np.array(FOAM_COLOR) + (1 - ALPHA) * c
     np.testing.assert_array_equal(img2[row, col], np.round(255 * c).astype(np.uint8))
+    water = SimpleNamespace(particle_x=one, particle_count=count)
+    foam_state = SimpleNamespace(foam_x=foam, foam_count=wp.array([2], dtype=wp.int32, device=device))
+    black = render_preview(cam, water, foam_state, device)
+    c0 = ALPHA * np.array(WATER_COLOR)
+    for _ in range(2):
+        c0 = ALPHA * np.array(FOAM_COLOR) + (1 - ALPHA) * c0
+    np.testing.assert_array_equal(black[row, col], np.round(255 * c0).astype(np.uint8))
+    assert black[0, 0].tolist() == [0, 0, 0]
     path = tmp_path / "preview" / "0001.png"
     write_preview(path, img2)
     from PIL import Image

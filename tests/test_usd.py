@@ -30,10 +30,12 @@ def box_solid(name="box"):
 
 
 def camera_params():
+    """The dict ``Camera.usd_camera_params()`` returns (its descriptive keys included)."""
     cam_to_world = np.eye(4)
     cam_to_world[:3, 3] = (0.75, 1.6, 2.6)
-    return {"focal_length": 24.0, "horizontal_aperture": 20.955, "vertical_aperture": 15.716,
-            "clipping_range": (0.05, 20.0), "transform": cam_to_world}
+    return {"projection": "perspective", "focal_length": 24.0, "horizontal_aperture": 20.955,
+            "vertical_aperture": 15.716, "clipping_range": (0.05, 20.0), "camera_to_world": cam_to_world,
+            "usd_matrix": cam_to_world.T.copy(), "position": (0.75, 1.6, 2.6), "fov_deg": 36.2}
 
 
 def solid_matrix(frame):
@@ -183,7 +185,8 @@ def test_prototypes_and_camera(tmp_path):
     assert gf_cam.horizontalAperture == pytest.approx(params["horizontal_aperture"])
     assert gf_cam.verticalAperture == pytest.approx(params["vertical_aperture"])
     assert (gf_cam.clippingRange.min, gf_cam.clippingRange.max) == pytest.approx((0.05, 20.0))
-    np.testing.assert_allclose(np.asarray(gf_cam.transform).T, params["transform"])
+    np.testing.assert_allclose(np.asarray(gf_cam.transform).T, params["camera_to_world"])
+    assert cam.GetProjectionAttr().Get() == UsdGeom.Tokens.perspective
 
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Solids/box"))
     solid = box_solid()
@@ -376,8 +379,13 @@ def test_bad_inputs_are_refused(tmp_path):
     w.close()
     with pytest.raises(RuntimeError):
         w.write_frame(1, water, foam, [solid_matrix(1)])
-    with pytest.raises(ValueError, match="camera"):
-        UsdWriter(tmp_path / "x", "s", FPS, 1, 2, dict(camera_params(), fov=1.0), [], KINDS, WATER_R, FOAM_R)
+    no_pose = {k: v for k, v in camera_params().items() if k != "camera_to_world"}
+    with pytest.raises(ValueError, match="camera_to_world"):
+        UsdWriter(tmp_path / "x", "s", FPS, 1, 2, no_pose, [], KINDS, WATER_R, FOAM_R)
+    with pytest.raises(ValueError, match="usd_matrix"):
+        UsdWriter(tmp_path / "x", "s", FPS, 1, 2, dict(no_pose, camera_to_world=np.eye(4)), [], KINDS,
+                  WATER_R, FOAM_R)
+    assert not (tmp_path / "x").exists()      # refused before any file was made
 
 
 def test_scales_per_axis_and_empty_foam_dict(tmp_path):
@@ -407,3 +415,23 @@ def test_file_permissions_follow_umask(tmp_path):
     for path in (tmp_path / "scene.usda", tmp_path / "frames" / "0001.usdc"):
         assert path.stat().st_mode & 0o777 == 0o666 & ~umask
     assert usd.frame_file_name(7) == "0007.usdc" and usd.frame_file_name(12345) == "12345.usdc"
+
+
+def test_camera_looks_through_the_projection_of_the_maps(tmp_path):
+    """/World/Camera reproduces the screen camera's P = projection @ view (issue 3 point 1)."""
+    from types import SimpleNamespace
+
+    camera_mod = pytest.importorskip("foam_warp.screen.camera")
+    cam = camera_mod.Camera(
+        SimpleNamespace(position=(0.75, 1.6, 2.6), look_at=(0.75, 0.2, 0.5), up=(0, 1, 0), fov_deg=45.0,
+                        near=0.05, far=20.0),
+        SimpleNamespace(resolution=[40, 30], spacing=2.0))
+    alias = {k: v for k, v in cam.usd_camera_params().items() if k not in ("camera_to_world", "usd_matrix")}
+    alias["transform"] = cam.usd_camera_params()["camera_to_world"]
+    for params in (cam.usd_camera_params(), alias):
+        out = tmp_path / str(len(params))
+        UsdWriter(out, "scene", FPS, 1, 1, params, [], KINDS, WATER_R, FOAM_R).close()
+        stage = open_stage(out)
+        frustum = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetCamera(1).frustum
+        usd_p = np.asarray(frustum.ComputeViewMatrix() * frustum.ComputeProjectionMatrix()).T
+        np.testing.assert_allclose(usd_p, cam.P, rtol=1e-5, atol=1e-6)

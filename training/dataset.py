@@ -22,12 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from foam_warp.scene.errors import UserError
+
 SHARD_ARRAYS = ("raw_D", "raw_Z", "M", "tgt_D", "tgt_Z")
 SHARD_GLOB = "shard-*.npz"
 MANIFEST_FORMAT = "foam_warp.maps/1"
 
 
-class DatasetError(Exception):
+class DatasetError(UserError):
     """Unusable training data: ``path`` and a one-line ``reason``."""
 
     def __init__(self, path, reason: str):

@@ -21,14 +21,18 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..scene.errors import UserError
 from .model import NetworkConfig, ResidualNet, build_model
 
 FORMAT = "foam_warp.denoise/1"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.pt"
 
 
-class CheckpointError(Exception):
-    """A denoiser checkpoint that cannot be used: ``path`` and a one-line ``reason``."""
+class CheckpointError(UserError):
+    """A denoiser checkpoint that cannot be used: ``path`` and a one-line ``reason``.
+
+    A UserError, so the command line reports it as ``error: <path>: <reason>`` (exit code 2).
+    """
 
     def __init__(self, path, reason: str):
         self.path = str(path)

@@ -159,10 +159,11 @@ class FoamSystem:
         age = f.foam_age[:n].numpy()
         lifetime = f.foam_lifetime[:n].numpy()
         scales = np.clip(1.0 - age / np.maximum(lifetime, 1e-12), 0.0, 1.0).astype(np.float32)
+        # .numpy() of a CPU array is a view of the device memory: copy so later steps leave it alone
         return {
-            "positions": f.foam_x[:n].numpy().reshape(n, 3),
-            "velocities": f.foam_v[:n].numpy().reshape(n, 3),
-            "ids": f.foam_id[:n].numpy(),
-            "kinds": f.foam_kind[:n].numpy(),
+            "positions": f.foam_x[:n].numpy().reshape(n, 3).copy(),
+            "velocities": f.foam_v[:n].numpy().reshape(n, 3).copy(),
+            "ids": f.foam_id[:n].numpy().copy(),
+            "kinds": f.foam_kind[:n].numpy().copy(),
             "scales": scales,
         }

@@ -69,7 +69,7 @@ def _fsync_dir(folder: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output_path(path: str | Path) -> Iterator[Path]:
+def atomic_output_path(path: str | Path, _synced: bool = False) -> Iterator[Path]:
     """Yields a temporary path for a tool that writes files by name; renames it onto ``path``.
 
     On a normal exit the temporary file is flushed to disk and renamed onto ``path``
@@ -83,7 +83,8 @@ def atomic_output_path(path: str | Path) -> Iterator[Path]:
         yield tmp
         if not tmp.is_file():
             raise FileNotFoundError(f"{tmp}: the writer did not create the temporary file for {path}")
-        _fsync_file(tmp)
+        if not _synced:
+            _fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -103,7 +104,7 @@ def atomic_write(path: str | Path, mode: str = "wb", encoding: str | None = None
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_write mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
-    with atomic_output_path(path) as tmp:
+    with atomic_output_path(path, _synced=True) as tmp:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         if mode == "w":
             f = os.fdopen(fd, mode, encoding=encoding or "utf-8", newline="\n")

@@ -24,14 +24,29 @@ from .atomic import atomic_output_path, atomic_write
 
 MAP_CHANNELS = ("Z", "D", "Zstar", "Dstar", "F", "C", "M")
 
+MAP_UNITS = {
+    "Z": "z' = P[2].(x, 1): clip-space depth before perspective division, affine in the view depth w (m): "
+         "z' = depth_scale * w + depth_offset (header attributes); +inf where uncovered",
+    "D": "m/s: |v(t+dt) - v(t)| of the nearest particle; 0 where uncovered",
+    "Zstar": "as Z, after the filter or denoiser",
+    "Dstar": "as D, after the filter or denoiser",
+    "F": "1/m: mean curvature of Zstar, > 0 convex towards the camera; 0 where uncovered",
+    "C": "1 foam candidate / 0",
+    "M": "1 covered by water / 0 empty",
+}
+"""Units of the map channels, keyed by their EXR channel names."""
+
 
 def write_maps(path, channels: dict[str, np.ndarray], P: np.ndarray, units: dict[str, str] | str | None = None,
                attributes: dict | None = None) -> Path:
     """Writes map channels (each (Ny, Nx), row 0 at the bottom) to the EXR file ``path``.
 
     ``channels`` maps channel names (normally ``MAP_CHANNELS``) to 2D arrays of one shape;
-    ``P`` is the 4x4 projection-view matrix; ``units`` is a dict channel -> unit string (or
-    one string); ``attributes`` adds string or float header attributes. Returns the path.
+    ``P`` is the 4x4 projection-view matrix; ``units`` is a dict channel -> unit string that
+    overrides ``MAP_UNITS`` for the channels it names (or one string for all); ``attributes``
+    adds string or float header attributes. The header also carries ``depth_scale`` and
+    ``depth_offset`` read off P (``w = (Z - depth_offset) / depth_scale`` is the view depth
+    in metres). Returns the path.
     """
     import OpenEXR
 
@@ -52,18 +67,23 @@ def write_maps(path, channels: dict[str, np.ndarray], P: np.ndarray, units: dict
     if P.shape != (4, 4):
         raise ValueError(f"P must be 4x4, got shape {P.shape}")
 
+    # P = projection @ view: row 3 is -(view row 3), row 2 is proj22 * (view row 3) + proj23 e_4.
+    depth_scale = float(np.linalg.norm(P[2, :3]))
     header = {
         "compression": OpenEXR.ZIP_COMPRESSION,
         "type": OpenEXR.scanlineimage,
         "P": np.ascontiguousarray(P),
         "P_convention": "projection @ view, OpenGL, acts on column vectors [x, y, z, 1]; row 0 of the "
                         "maps is the bottom of the image (stored flipped: the first scanline is the top)",
+        "depth_scale": depth_scale,
+        "depth_offset": float(P[2, 3] - depth_scale * P[3, 3]),
     }
     if isinstance(units, str):
         header["units"] = units
-    elif units:
-        header["units"] = "\n".join(f"{k}: {v}" for k, v in units.items())
-        for k, v in units.items():
+    else:
+        unit_of = {k: MAP_UNITS[k] for k in pixels if k in MAP_UNITS} | dict(units or {})
+        header["units"] = "\n".join(f"{k}: {v}" for k, v in unit_of.items())
+        for k, v in unit_of.items():
             header[f"units.{k}"] = str(v)
     for k, v in (attributes or {}).items():
         header[k] = v if isinstance(v, (str, np.ndarray)) else float(v)

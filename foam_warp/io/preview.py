@@ -3,7 +3,9 @@
 ``PreviewRenderer.render`` splats every water particle, then every foam particle, as a 3x3
 alpha blend (alpha 0.07) of water (0.8, 0.5, 0.3) and foam (1, 1, 1) over a black background
 into the camera's W x H pixels; kernels/render.py makes the result independent of the order of
-the particles. ``write_preview`` writes the image atomically (temporary name, then rename).
+the particles. ``render_preview`` is the frame loop's entry point (one renderer per camera and
+device, built on first use); ``write_preview`` writes the image atomically (temporary name, then
+rename).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ class PreviewRenderer:
 
     def __init__(self, camera, device, background=(0.0, 0.0, 0.0), alpha: float = ALPHA):
         self.device = wp.get_device(device)
+        self.camera = camera
         self.P = camera.P_wp
         self.width = int(round(float(camera.width)))
         self.height = int(round(float(camera.height)))
@@ -45,7 +48,27 @@ class PreviewRenderer:
         if foam_x is not None:
             render.count_hits(foam_x, foam_count, self.P, self.hits_foam)
         render.compose(self.hits_water, self.hits_foam, self.background, WATER_COLOR, FOAM_COLOR, self.alpha, self.rgb)
-        return self.rgb.numpy()
+        return self.rgb.numpy().copy()  # a CPU array's .numpy() is a view of the buffer
+
+
+_RENDERERS: dict = {}
+
+
+def _renderer(camera, device) -> PreviewRenderer:
+    key = (id(camera), str(wp.get_device(device)))
+    r = _RENDERERS.get(key)
+    if r is None or r.camera is not camera:
+        r = _RENDERERS[key] = PreviewRenderer(camera, device)
+    return r
+
+
+def render_preview(camera, water, foam, device) -> np.ndarray:
+    """Preview of ``water`` (a WaterState: particle_x, particle_count) and ``foam`` (a FoamState:
+    foam_x, foam_count, or None) through ``camera``: (H, W, 3) uint8, row 0 at the top."""
+    r = _renderer(camera, device)
+    if foam is None:
+        return r.render(water.particle_x, water.particle_count)
+    return r.render(water.particle_x, water.particle_count, foam.foam_x, foam.foam_count)
 
 
 def write_preview(path, rgb: np.ndarray) -> None:

@@ -54,7 +54,7 @@ FOAM = WORLD.AppendChild("Foam")
 SOLIDS = WORLD.AppendChild("Solids")
 CAMERA = WORLD.AppendChild("Camera")
 TRANSFORM_OP = "xformOp:transform"
-CAMERA_KEYS = ("focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range", "transform")
+CAMERA_KEYS = ("focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range")
 
 WATER_COLOR = (0.8, 0.5, 0.3)
 FOAM_COLOR = (1.0, 1.0, 1.0)
@@ -70,6 +70,7 @@ INSTANCER_ATTRS = (
     ("extent", _T.Float3Array),
 )
 FOAM_ATTRS = INSTANCER_ATTRS + (("scales", _T.Float3Array),)
+_ATTR_TYPES = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 
 
 def frame_file_name(frame: int) -> str:
@@ -118,8 +119,8 @@ def _points(arrays: dict, key: str, n: int, what: str) -> np.ndarray:
     if a.shape != (n, 3):
         raise ValueError(f"{what}.{key}: expected shape ({n}, 3), got {a.shape}")
     a = np.ascontiguousarray(a, dtype=np.float32)
-    bad = int(np.count_nonzero(~np.isfinite(a).all(axis=1)))
-    if bad:
+    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):  # min/max propagate NaN: one fast pass
+        bad = int(np.count_nonzero(~np.isfinite(a).all(axis=1)))
         raise ValueError(f"{what}.{key}: {bad} of {n} rows are not finite")
     return a
 
@@ -141,7 +142,7 @@ def _scales(arrays: dict, n: int, what: str) -> np.ndarray:
         a = np.repeat(a[:, None], 3, axis=1)
     if a.shape != (n, 3):
         raise ValueError(f"{what}.scales: expected shape ({n},) or ({n}, 3), got {np.shape(arrays['scales'])}")
-    if not np.all(np.isfinite(a)):
+    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):
         raise ValueError(f"{what}.scales: not finite")
     return np.ascontiguousarray(a)
 
@@ -156,16 +157,25 @@ def instancer_extent(positions: np.ndarray, radius: float, scales: np.ndarray | 
     if len(positions) == 0:
         big = np.finfo(np.float32).max
         return np.array([[big] * 3, [-big] * 3], np.float32)
-    half = np.float32(radius) if scales is None else np.abs(scales) * np.float32(radius)
-    return np.stack([(positions - half).min(axis=0), (positions + half).max(axis=0)]).astype(np.float32)
+    r = np.float32(radius)
+    if scales is None:
+        lo, hi, pad = positions, positions, r
+    else:
+        half = np.abs(scales) * r
+        lo, hi, pad = positions - half, positions + half, np.float32(0)
+    # Column by column: numpy's axis-0 reduction of an (N, 3) array is ~40x slower.
+    return np.array([[lo[:, k].min() - pad for k in range(3)],
+                     [hi[:, k].max() + pad for k in range(3)]], np.float32)
 
 
 class UsdWriter:
     """Writes a run as a USD stage of value clips, one frame at a time (see the module docstring).
 
     ``camera``: ``Camera.usd_camera_params()``: focal_length, horizontal_aperture,
-    vertical_aperture (USD units: tenths of a scene unit; only their ratio sets the field of
-    view), clipping_range (near, far) in m, transform (4x4 camera-to-world, column vectors).
+    vertical_aperture (one unit; only their ratio sets the field of view), clipping_range
+    (near, far) in m, camera_to_world (4x4, column vectors; ``transform`` is accepted as
+    its alias), optionally projection ("perspective") and usd_matrix (checked to be the
+    transpose of camera_to_world); other keys are descriptive and ignored.
     ``solids``: dicts ``{name, points (N, 3) local m, face_vertex_counts, face_vertex_indices}``.
     ``foam_kinds``: prototype names in kind order (foam ``kinds`` index this list).
     ``water_radius``, ``foam_radius``: sphere prototype radii in m.
@@ -199,20 +209,23 @@ class UsdWriter:
         self.topology_path = self.out_dir / f"{self.name}.topology.usda"
         self.frames_dir = self.out_dir / FRAMES_DIR
         self.closed = False
+        self.frames: dict[int, str] = {}
+
+        self._camera = self._check_camera(camera)
+        topology = self._topology_stage(solids)     # validates every input before touching a file
 
         self.frames_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(self.out_dir)
         remove_stale_temps(self.frames_dir)
         self.frames = scan_frames(self.frames_dir)
+        stale = [] if resume else list(self.frames.values())
         if not resume:
-            for file_name in self.frames.values():
-                (self.frames_dir / file_name).unlink()
             self.frames = {}
-
-        self._camera = self._check_camera(camera)
-        self._write_topology(solids)
+        self._export(topology.GetRootLayer(), self.topology_path)
         self._write_clip_manifest()
         self._write_root()
+        for file_name in stale:   # after the new root stopped listing them
+            (self.frames_dir / file_name).unlink()
 
     @property
     def frames_written(self) -> list[int]:
@@ -222,18 +235,26 @@ class UsdWriter:
     @staticmethod
     def _check_camera(camera: dict) -> dict:
         missing = [k for k in CAMERA_KEYS if k not in camera]
-        unknown = [k for k in camera if k not in CAMERA_KEYS]
-        if missing or unknown:
-            raise ValueError(f"camera params: missing {missing}, unknown {unknown}; expected {list(CAMERA_KEYS)}")
+        if "camera_to_world" not in camera and "transform" not in camera:
+            missing.append("camera_to_world")
+        if missing:
+            raise ValueError(f"camera params: missing {missing}")
         near, far = (float(v) for v in camera["clipping_range"])
         if not (0 < near < far):
             raise ValueError(f"camera clipping_range must satisfy 0 < near < far, got ({near}, {far})")
+        to_world = camera["camera_to_world"] if "camera_to_world" in camera else camera["transform"]
+        if "usd_matrix" in camera and not np.allclose(np.asarray(camera["usd_matrix"]), np.asarray(to_world).T):
+            raise ValueError("camera params: usd_matrix is not the transpose of camera_to_world")
+        projection = camera.get("projection", UsdGeom.Tokens.perspective)
+        if projection not in (UsdGeom.Tokens.perspective, UsdGeom.Tokens.orthographic):
+            raise ValueError(f"camera projection must be perspective or orthographic, got {projection!r}")
         return {
+            "projection": projection,
             "focal_length": float(camera["focal_length"]),
             "horizontal_aperture": float(camera["horizontal_aperture"]),
             "vertical_aperture": float(camera["vertical_aperture"]),
             "clipping_range": Gf.Vec2f(near, far),
-            "transform": usd_matrix(camera["transform"], "camera transform"),
+            "transform": usd_matrix(to_world, "camera_to_world"),
         }
 
     def _set_time_metadata(self, layer: Sdf.Layer) -> None:
@@ -280,7 +301,7 @@ class UsdWriter:
         if scales:
             inst.CreateScalesAttr()
 
-    def _write_topology(self, solids: list[dict]) -> None:
+    def _topology_stage(self, solids: list[dict]) -> Usd.Stage:
         stage = Usd.Stage.CreateInMemory(f"{self.name}.topology.usda")
         self._set_stage_metadata(stage.GetRootLayer())
         UsdGeom.Xform.Define(stage, WORLD)
@@ -292,13 +313,13 @@ class UsdWriter:
             self._define_solid(stage, SOLIDS.AppendChild(prim_name), solid)
         cam = UsdGeom.Camera.Define(stage, CAMERA)
         c = self._camera
-        cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
+        cam.CreateProjectionAttr(c["projection"])
         cam.CreateFocalLengthAttr(c["focal_length"])
         cam.CreateHorizontalApertureAttr(c["horizontal_aperture"])
         cam.CreateVerticalApertureAttr(c["vertical_aperture"])
         cam.CreateClippingRangeAttr(c["clipping_range"])
         cam.AddTransformOp().Set(c["transform"])
-        self._export(stage.GetRootLayer(), self.topology_path)
+        return stage
 
     @staticmethod
     def _define_solid(stage: Usd.Stage, path: Sdf.Path, solid: dict) -> None:
@@ -420,10 +441,9 @@ class UsdWriter:
         self._write_root()
 
     def _samples(self, layer: Sdf.Layer, path: Sdf.Path, t: float, values: dict[str, Any]) -> None:
-        types = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
         spec = self._over(layer, path)
         for attr_name, value in values.items():
-            Sdf.AttributeSpec(spec, attr_name, types[attr_name], Sdf.VariabilityVarying)
+            Sdf.AttributeSpec(spec, attr_name, _ATTR_TYPES[attr_name], Sdf.VariabilityVarying)
             layer.SetTimeSample(path.AppendProperty(attr_name), t, value)
 
     def close(self) -> None:

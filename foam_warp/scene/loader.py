@@ -263,7 +263,8 @@ def apply_override(data: dict, item: str, file) -> str:
             elif node.get(part) is None and isinstance(loc[depth + 1], str):
                 node[part] = {}
             elif part not in node:
-                raise SceneError(file, canonical, f"--set: {format_key_path(loc[: depth + 1])} is not in the file")
+                what = "is not a list" if _item_type(ann, loc[depth + 1]) is None else "is not in the file"
+                raise SceneError(file, canonical, f"--set: {format_key_path(loc[: depth + 1])} {what}")
         else:
             if not isinstance(node, list) or _item_type(ann, part) is None:
                 raise SceneError(file, canonical, f"--set: {here} is not a list")

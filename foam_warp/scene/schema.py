@@ -52,6 +52,8 @@ def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
     n = math.sqrt(sum(c * c for c in v))
     if n == 0.0:
         raise ValueError("must not be the zero vector")
+    if abs(n - 1.0) < 1e-12:  # already unit: keep it bit for bit, so resolved scenes re-validate unchanged
+        return tuple(v)
     return tuple(c / n for c in v)
 
 

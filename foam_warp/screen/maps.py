@@ -18,18 +18,6 @@ from ..kernels import filter as filter_kernels
 from ..kernels import splat as splat_kernels
 from .camera import Camera
 
-CHANNEL_UNITS = {
-    "Z": "z' = P[2].(x, 1): clip-space depth before perspective division (m-like), "
-         "z' = depth_scale * w + depth_offset for view depth w (m); +inf where uncovered",
-    "D": "m/s: |v(t+dt) - v(t)| of the nearest particle; 0 where uncovered",
-    "Zstar": "as Z, after the filter or denoiser",
-    "Dstar": "as D, after the filter or denoiser",
-    "F": "1/m: mean curvature of Zstar, > 0 convex towards the camera; 0 where uncovered",
-    "C": "1 foam candidate / 0",
-    "M": "1 covered by water / 0 empty",
-}
-"""Units of the map channels, keyed by their EXR channel names."""
-
 FILTER_KINDS = ("none", "binomial", "adaptive")
 
 
@@ -164,7 +152,7 @@ class ScreenMaps:
                                          m.curvature)
 
     def channels(self) -> dict[str, np.ndarray]:
-        """The maps as float32 NumPy arrays (Ny, Nx) keyed by EXR channel name.
+        """The maps as float32 NumPy arrays (Ny, Nx) keyed by EXR channel name (units: ``io.exr.MAP_UNITS``).
 
         Synchronisation point: reads every map back to the host (once per written frame).
         """

@@ -163,7 +163,10 @@ class PressureSolver:
         self.stats_residual = wp.zeros(self.stats_capacity, dtype=float, device=d)
         self.stats_converged = wp.zeros(self.stats_capacity, dtype=int, device=d)
 
-        self.operator = LinearOperator((n, n), wp.float32, d, self._matvec)
+        # On the CPU, Warp's tiled dot products repeat each tile per thread; one "batch" spanning all
+        # cells makes them a plain serial loop instead. On CUDA the tree reduction is the fast path.
+        self._batch_offsets = None if d.is_cuda else wp.array([0, n], dtype=int, device=d)
+        self.operator = LinearOperator((n, n), wp.float32, d, self._matvec, batch_offsets=self._batch_offsets)
         if self.preconditioner == "mg":
             self.multigrid = MultigridPreconditioner(self.shape, self.level_type, self.level_diag, d,
                                                      smooth_sweeps=smooth_sweeps, coarse_sweeps=coarse_sweeps)

@@ -403,7 +403,7 @@ class SolidSet:
         if closed and signed_volume(points, tris) < 0:
             indices = self._reverse_faces(counts, indices)
             tris = tris[:, ::-1].copy()
-        sign = boundary.MESH_SIGN_NORMAL if closed else boundary.MESH_SIGN_WINDING
+        sign = boundary.MESH_SIGN_RAYS if closed else boundary.MESH_SIGN_WINDING
         mesh = wp.Mesh(
             points=wp.array(points.astype(np.float32), dtype=wp.vec3, device=self.device),
             indices=wp.array(tris.reshape(-1), dtype=wp.int32, device=self.device),
