@@ -105,9 +105,10 @@ def assemble_scipy(cell_type, face_u=None, face_v=None, face_w=None):
 
 
 def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-5, max_iterations: int = 1000,
-                   warmup: int = 2, repeat: int = 10, seed: int = 0) -> dict:
+                   warmup: int = 2, repeat: int = 10, seed: int = 0, **solver_options) -> dict:
     """Times one projection of the res^3 dam break (``dam_break_case``) with ``PressureSolver``.
 
+    ``solver_options`` go to ``PressureSolver`` (multigrid ``smooth_sweeps``, ``coarse_sweeps``).
     Each timed call restores the faces (three device copies) and projects. Returns
     median/min/max ms, the iterations, relative residual and convergence of the solve, the
     max |div u| left on FLUID cells relative to before, sizes, multigrid levels and the device.
@@ -120,7 +121,7 @@ def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-
     cell_type, fu, fv, fw = dam_break_case(res, seed=seed)
     grid = Grid((0.0, 0.0, 0.0), 1.0 / res, cell_type.shape)
     config = SimpleNamespace(preconditioner=preconditioner, tolerance=tolerance, max_iterations=max_iterations)
-    solver = PressureSolver(grid, config, device)
+    solver = PressureSolver(grid, config, device, **solver_options)
     ct = wp.array(cell_type, dtype=wp.int32, device=device)
     src = [wp.array(f, dtype=float, device=device) for f in (fu, fv, fw)]
     faces = [wp.empty_like(f) for f in src]
@@ -150,6 +151,7 @@ def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-
         "residual": last["residual"],
         "converged": all(s["converged"] for s in stats),
         "max_div_relative": div1 / div0 if div0 > 0 else 0.0,
+        **solver_options,
         "levels": [list(s) for s in solver.multigrid.level_shapes] if solver.multigrid is not None else None,
         "device": device.name if device.is_cuda else "cpu",
     }

@@ -142,13 +142,14 @@ class Simulation:
             "time": self.frame * self.frame_dt,
             "wall_ms": wall_ms,
             "ms_per_step": wall_ms / self.steps_per_frame,
-            "particles": int(stats["particles"]),
-            "substeps": stats.get("substeps"),
-            "pressure": stats.get("pressure", []),
+            "particles": int(stats["particle_count"]),
+            "substeps": stats["substeps"],
+            "pressure_iterations": [int(i) for i in stats["pressure_iterations"]],
+            "pressure_residuals": [float(r) for r in stats["pressure_residuals"]],
+            "pressure_failures": int(stats["failed_solves"]),
+            "emitted": int(stats["emitted"]),
+            "dropped": int(stats["dropped"]),
         }
-        iters = [s["iterations"] for s in record["pressure"]]
-        record["pressure_iterations"] = int(max(iters)) if iters else 0
-        record["pressure_failures"] = int(sum(1 for s in record["pressure"] if not s["converged"]))
         if self.foam is not None:
             record["foam"] = self.foam.frame_stats()
         self.frame_records.append(record)
@@ -236,7 +237,7 @@ class Simulation:
             device=f"{self.device.alias} ({self.device.name})",
             stage_timings=self.clock.summary(),
             solver_stats=self.solver_summary(),
-            counts=[{k: r[k] for k in ("frame", "particles", "pressure_iterations", "ms_per_step")}
+            counts=[{k: r[k] for k in ("frame", "particles", "emitted", "dropped", "ms_per_step")}
                     | ({"foam": r["foam"]} if "foam" in r else {}) for r in self.frame_records],
             extra={"scene_path": str(self.scene_path) if self.scene_path else None,
                    "steps_per_frame": self.steps_per_frame, "step_dt": self.step_dt,
@@ -245,17 +246,18 @@ class Simulation:
         )
 
     def solver_summary(self) -> dict:
-        solves = [s for r in self.frame_records for s in r["pressure"]]
-        iters = [s["iterations"] for s in solves]
-        res = [s["residual"] for s in solves]
+        iters = [i for r in self.frame_records for i in r["pressure_iterations"]]
+        res = [x for r in self.frame_records for x in r["pressure_residuals"]]
         return {
-            "solves": len(solves),
+            "preconditioner": self.scene.pressure.preconditioner,
+            "tolerance": self.scene.pressure.tolerance,
+            "solves": len(iters),
             "iterations_mean": float(np.mean(iters)) if iters else 0.0,
             "iterations_max": int(max(iters)) if iters else 0,
             "residual_max": float(max(res)) if res else 0.0,
-            "failed_solves": int(sum(1 for s in solves if not s["converged"])),
-            "per_frame": [{"frame": r["frame"], "iterations": [s["iterations"] for s in r["pressure"]],
-                           "residuals": [s["residual"] for s in r["pressure"]]} for r in self.frame_records],
+            "failed_solves": int(sum(r["pressure_failures"] for r in self.frame_records)),
+            "per_frame": [{"frame": r["frame"], "substeps": r["substeps"], "iterations": r["pressure_iterations"],
+                           "residuals": r["pressure_residuals"]} for r in self.frame_records],
         }
 
     def run(self, progress: Callable[[dict], None] | None = None) -> list[dict]:
@@ -272,8 +274,8 @@ class Simulation:
                     progress({
                         "frame": record["frame"], "ms_per_step": record["ms_per_step"],
                         "particles": record["particles"],
-                        "foam": record.get("foam", {}).get("count", 0) if self.foam else 0,
-                        "pressure_iterations": record["pressure_iterations"],
+                        "foam": record["foam"]["foam_count"] if self.foam else 0,
+                        "pressure_iterations": max(record["pressure_iterations"], default=0),
                     })
         finally:
             if self._writer is not None:

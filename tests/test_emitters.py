@@ -221,3 +221,30 @@ def test_emission_and_push_out_capture_in_a_cuda_graph(device):
     # The stream has reached the paddle and was kept out of it at the last push-out's time.
     assert x[:, 1].min() < 0.4
     assert np.all(solids.query(x, 39 * dt)[0] >= 0.0)
+
+
+def test_scene_file_models(device):
+    """The schema's models (not namespaces) drive solids, seeding and emitters."""
+    from pathlib import Path
+
+    from foam_warp.scene.loader import load_scene
+
+    scenes = Path(__file__).resolve().parents[1] / "scenes"
+    corridor = load_scene(scenes / "u_corridor.yaml")
+    d = corridor.domain
+    grid = Grid.from_domain(d.lower, d.upper, 24)
+    solids = SolidSet(corridor.solids, grid, device, scenes)
+    pts = seed_blocks(corridor.fluid.blocks, grid, 8, corridor.seed, solids)
+    assert len(pts) > 0 and np.all(solids.query(pts, 0.0)[0] >= 0.0)
+    # The divider's mid-plane (local z = 0) is solid, the corridor's centre line is not.
+    c = np.array(corridor.solids[0].center)
+    phi = solids.query(c + np.array([[-0.2, 0.1, 0.0], [-0.2, 0.1, 0.12]]), 0.0)[0]
+    assert phi[0] < 0 < phi[1]
+
+    pour = load_scene(scenes / "rotating_emitter.yaml")
+    em = EmitterSet(pour.emitters, Grid.from_domain(pour.domain.lower, pour.domain.upper, 16), 4, pour.seed, device)
+    water = make_water(2000, device)
+    run(em, water, 0.01, 3)
+    _, v, _, _ = live(water)
+    assert len(v) > 0
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), np.linalg.norm([1.6, -0.4, 0.0]), rtol=1e-5)

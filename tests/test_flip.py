@@ -400,12 +400,19 @@ def test_tank_at_rest_stays_at_rest(device):
     assert np.abs(x1 - x0).max() < 0.1 * solver.grid.dx
 
 
-def occupied_volume(solver, x):
-    """Volume of the cells holding at least half the seeding density of particles (m^3)."""
+def liquid_volume(solver, x):
+    """Volume (m^3) where the particle density, counted on cells of dx/4 and smoothed by a Gaussian
+    of dx/2, reaches half the seeding density: the liquid's volume, insensitive to the particle
+    noise of single cells and to lone splashing particles."""
+    from scipy import ndimage
+
     grid = solver.grid
-    idx = np.clip(np.floor((x - np.asarray(grid.lower)) / grid.dx).astype(int), 0, np.asarray(grid.shape) - 1)
-    counts = np.bincount(np.ravel_multi_index(idx.T, grid.shape), minlength=grid.cell_count)
-    return float(np.count_nonzero(counts >= solver.scene.fluid.particles_per_cell // 2)) * grid.dx**3
+    h = grid.dx / 4
+    shape = tuple(4 * n for n in grid.shape)
+    idx = np.clip(np.floor((x - np.asarray(grid.lower)) / h).astype(int), 0, np.asarray(shape) - 1)
+    counts = np.bincount(np.ravel_multi_index(idx.T, shape), minlength=int(np.prod(shape))).reshape(shape)
+    density = ndimage.gaussian_filter(counts.astype(np.float64), 2.0, mode="reflect")
+    return float(np.count_nonzero(density >= 0.5 * solver.scene.fluid.particles_per_cell / 64)) * h**3
 
 
 def test_dam_break_keeps_particles_and_volume(device):
@@ -415,19 +422,19 @@ def test_dam_break_keeps_particles_and_volume(device):
     scene = make_scene((1.0, 0.5, 0.25), 16, [((0, 0, 0), (0.375, 0.375, 0.25))], dt)
     solver = FlipSolver(scene, device)
     x0, _ = live(solver)
-    v_start = occupied_volume(solver, x0)
-    assert v_start == pytest.approx(0.375 * 0.375 * 0.25)
+    v_start = liquid_volume(solver, x0)
+    assert v_start == pytest.approx(0.375 * 0.375 * 0.25, rel=0.01)
     lo, hi = np.asarray(solver.grid.lower), np.asarray(solver.grid.upper)
     for _ in range(30):
         solver.step(dt)
         x, _ = live(solver)
         assert len(x) == len(x0)
         assert np.all(x >= lo) and np.all(x <= hi)
+        assert liquid_volume(solver, x) == pytest.approx(v_start, rel=0.03)
     x, v = live(solver)
     stats = solver.frame_stats()
     assert stats["failed_solves"] == 0
     assert np.linalg.norm(v, axis=1).max() > 1.0  # the column did collapse
-    assert occupied_volume(solver, x) == pytest.approx(v_start, rel=0.05)
     ids = solver.water.particle_id.numpy()[: len(x)]
     np.testing.assert_array_equal(np.sort(ids), np.arange(len(x)))
 

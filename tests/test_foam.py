@@ -478,3 +478,38 @@ def test_preview_one_particle_blends_three_by_three(device, tmp_path):
 
     np.testing.assert_array_equal(np.asarray(Image.open(path)), img2)
     assert sorted(p.name for p in path.parent.iterdir()) == ["0001.png"]
+
+
+def test_emit_and_advance_replay_from_a_cuda_graph(device):
+    """A frame's foam work (emission, then two steps) captured once and replayed equals the same
+    calls made directly, bit for bit (on the CPU both run directly)."""
+    cam = make_camera()
+    fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.5)
+    tris = right_triangles(60, 0.01)
+    systems = []
+    for _ in range(2):
+        s = FoamSystem(foam_config(), GRID, cam, seed=9, device=device)
+        set_triangles(s, tris, device)
+        systems.append(s)
+    direct, captured = systems
+
+    def frame(s):
+        s.emit_on_triangles(fields, 7)
+        s.advance(0.05, fields, None, None)
+        s.advance(0.05, fields, None, None)
+
+    for _ in range(3):
+        frame(direct)
+    if wp.get_device(device).is_cuda:
+        with wp.ScopedCapture(device=device) as capture:
+            frame(captured)
+        for _ in range(3):
+            wp.capture_launch(capture.graph)
+    else:
+        for _ in range(3):
+            frame(captured)
+    a, b = direct.host_arrays(), captured.host_arrays()
+    assert len(a["ids"]) > 0
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    assert direct.frame_stats() == captured.frame_stats()

@@ -85,8 +85,8 @@ def test_operator_and_rhs_match_reference(device):
     rng = np.random.default_rng(1)
     shape = (9, 7, 6)
     ct = rng.choice([AIR, FLUID, SOLID], size=shape, p=[0.25, 0.55, 0.2]).astype(np.int32)
-    ct[2, 3, 3] = FLUID
-    ct[1:4, 2:5, 2:5][ct[1:4, 2:5, 2:5] != FLUID] = SOLID  # a FLUID cell walled in on all sides: inactive
+    ct[1:4, 2:5, 2:5] = SOLID
+    ct[2, 3, 3] = FLUID  # walled in on all six sides: an inactive FLUID cell
     A_ref, active = reference_system(ct)
     assert not active[(2 * 7 + 3) * 6 + 3]
 
@@ -118,16 +118,14 @@ def test_projection_removes_divergence(device, preconditioner):
     rng = np.random.default_rng(2)
     shape = (16, 14, 12)
     ct = tank_with_obstacle(shape)
-    fu, fv, fw = random_faces(shape, rng)
+    fu, fv, fw = random_faces(shape, rng)  # solid and wall faces too: a moving solid's velocity
     masks = solid_faces(ct)
-    for f, m in zip((fu, fv, fw), masks):
-        f[m] = np.where(m, f, 0.0)[m]  # solid faces keep a (moving solid's) velocity: kept random
     tol = 1e-6
     solver = make_solver(shape, preconditioner, device, tolerance=tol)
     arrays = [wp.array(a, device=device) for a in (ct, fu, fv, fw)]
     div = wp.zeros(shape, dtype=float, device=device)
     pk.divergence(arrays[0], *arrays[1:], div)
-    div0 = div.numpy()
+    div0 = div.numpy().copy()
     solver.project(*arrays)
     pk.divergence(arrays[0], *arrays[1:], div)
     div1 = div.numpy()

@@ -100,11 +100,10 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        if "weights only" in str(e).lower() or "weights_only" in str(e):
+        if "Unsupported global" in str(e):
             raise CheckpointError(path, "holds objects other than tensors and plain data; refused "
                                         "(loaded with weights_only=True)") from None
-        raise CheckpointError(path, f"corrupt checkpoint ({first})") from None
+        raise CheckpointError(path, "corrupt checkpoint (not a torch.save archive)") from None
     except (RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile, KeyError, AttributeError,
             TypeError, IndexError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

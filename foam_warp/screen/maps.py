@@ -1,7 +1,7 @@
 """Screen-space projection maps of the water: splat (Eq 1-5), filters (Eq 6), curvature (Eq 11).
 
 ``ScreenMaps`` owns the maps of one camera and fills them with a flat list of stage
-calls: ``project`` (steps 5 of Algorithm 1), ``filter`` (step 6 when the denoiser is
+calls: ``project`` (step 5 of Algorithm 1), ``filter`` (step 6 when the denoiser is
 ``none``, ``binomial`` or ``adaptive``; the network writes the same fields itself) and
 ``curvature`` (step 7). Everything is allocated at construction; the stages launch
 kernels only, with no host readback, so they can be captured in a CUDA graph.

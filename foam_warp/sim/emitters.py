@@ -12,7 +12,7 @@ import warp as wp
 
 from foam_warp.kernels import emitters as kemit
 from foam_warp.sim.grid import Grid
-from foam_warp.sim.solids import HostMotion, cfg_get, motion_params, unit
+from foam_warp.sim.solids import HostMotion, cfg_get, motion_params, object_center, unit
 
 EMITTER_SHAPES = {"box": 0, "sphere": 1, "nozzle": 2}
 
@@ -52,7 +52,7 @@ class EmitterSet:
             if shape == "nozzle":
                 given = cfg_get(c, "direction")
                 direction = unit(velocity if given is None else given, "nozzle direction (or its velocity)")
-            center = np.asarray(cfg_get(c, "center"), dtype=np.float64)
+            center = object_center(c)
             shapes.append(EMITTER_SHAPES[shape])
             sizes.append(size)
             directions.append(direction)

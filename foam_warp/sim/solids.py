@@ -109,6 +109,15 @@ def quat_between(a, b) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def object_center(cfg) -> np.ndarray:
+    """``center`` of a solid or emitter config; with keyframes motion and no centre, the first key's position."""
+    center = cfg_get(cfg, "center")
+    if center is None:
+        keys = cfg_get(cfg_get(cfg, "motion"), "keyframes") or []
+        center = cfg_get(keys[0], "position", (0.0, 0.0, 0.0)) if keys else (0.0, 0.0, 0.0)
+    return np.asarray(center, dtype=np.float64)
+
+
 def unit(v, what: str) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     n = np.linalg.norm(v)
@@ -347,7 +356,7 @@ class SolidSet:
             shape = cfg_get(c, "shape")
             if shape not in SHAPES:
                 raise ValueError(f"unknown solid shape {shape!r}")
-            center = np.asarray(cfg_get(c, "center", (0.0, 0.0, 0.0)), dtype=np.float64)
+            center = object_center(c)
             rest = np.array([0.0, 0.0, 0.0, 1.0])
             size = np.zeros(3)
             mid, sign, r = 0, 0, 0.0

@@ -202,9 +202,11 @@ class FlipSolver:
 
         Keys: ``time`` (s), ``particle_count``, ``capacity``, ``substeps`` (per step),
         ``pressure_iterations`` and ``pressure_residuals`` (per solve, relative residual),
-        ``failed_solves`` (solves that missed the tolerance)."""
+        ``failed_solves`` (solves that missed the tolerance), ``emitted`` and ``dropped`` (emitter
+        totals since the start; dropped: particles refused at capacity)."""
         count = int(self.water.particle_count.numpy()[0])
         solves = self.pressure.read_stats()
+        emitters = self.emitters.read_stats()
         stats = {
             "time": self.time,
             "particle_count": count,
@@ -213,6 +215,8 @@ class FlipSolver:
             "pressure_iterations": [s["iterations"] for s in solves],
             "pressure_residuals": [s["residual"] for s in solves],
             "failed_solves": sum(1 for s in solves if not s["converged"]),
+            "emitted": emitters["emitted"],
+            "dropped": emitters["dropped"],
         }
         self._step_substeps = []
         return stats
