@@ -10,7 +10,7 @@ launch timed by CUDA events (device time, no Python launch overhead); on the CPU
 repetition is timed on the host around a device synchronisation. Results in milliseconds:
 ``median_ms, min_ms, max_ms`` after warm-up, with the sizes and the device.
 
-``python -m benchmarks.screen_cases --device cuda --particles 2000000`` prints them as JSON.
+``python -m benchmarks.screen_cases --device cuda --particles 2000000 [--out FILE]`` writes them as JSON.
 """
 from __future__ import annotations
 
@@ -147,9 +147,15 @@ def main(argv=None) -> None:
     parser.add_argument("--nx", type=int, default=400)
     parser.add_argument("--ny", type=int, default=300)
     parser.add_argument("--repeat", type=int, default=50)
+    parser.add_argument("--out", help="write the JSON here instead of printing it")
     args = parser.parse_args(argv)
     results = run_all(args.device, args.particles, args.nx, args.ny, args.repeat)
-    print(json.dumps({"warp": wp.__version__, "results": results}, indent=2))
+    text = json.dumps({"warp": wp.__version__, "results": results}, indent=2)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    else:
+        print(text)
 
 
 if __name__ == "__main__":

@@ -476,3 +476,16 @@ def test_capacity_holds_seeded_and_emitted_particles(device):
     assert seeded < stats["particle_count"] <= solver.water.capacity
     ids = solver.water.particle_id.numpy()[: stats["particle_count"]]
     assert len(np.unique(ids)) == len(ids)
+
+
+def test_timing_records_every_stage(device):
+    from foam_warp.sim.solver import FlipSolver
+
+    scene = make_scene((1, 1, 1), 8, [((0, 0, 0), (1, 0.5, 1))], 0.02)
+    solver = FlipSolver(scene, device, timing=True)
+    solver.step(0.02)
+    n = solver.frame_stats()["substeps"][0]
+    stages = ["emit", "p2g", "mark_cells", "forces", "boundary", "pressure", "extrapolate", "g2p", "advect", "clock", "push_out"]
+    assert list(solver.stage_times) == stages
+    for name, times in solver.stage_times.items():
+        assert len(times) == (2 * n if name == "boundary" else n) and all(t >= 0.0 for t in times)

@@ -110,16 +110,16 @@ def _train_args(data, out, *extra):
 
 def test_loss_falls_on_synthetic_set(data_dir, tmp_path):
     run = tmp_path / "run"
-    metrics = train(_train_args(data_dir, run, "--steps", "100", "--val-every", "50"))
+    metrics = train(_train_args(data_dir, run, "--steps", "150", "--val-every", "50"))
     history = json.loads((run / "history.json").read_text())
-    assert [h["step"] for h in history] == [0, 50, 100]
-    assert metrics["val_loss"] < 0.85 * metrics["initial_val_loss"]
+    assert [h["step"] for h in history] == [0, 50, 100, 150]
+    assert metrics["val_loss"] < 0.75 * metrics["initial_val_loss"]
     assert history[-1]["train_loss"] < history[1]["train_loss"]
     for name in ("last.pt", "best.pt", "loss.png", "metrics.json"):
         assert (run / name).exists()
     assert metrics["samples_per_second"] > 0
     ckpt = load_checkpoint(run / "last.pt")
-    assert ckpt["step"] == 100 and ckpt["optimizer"] is not None and ckpt["scheduler"] is not None
+    assert ckpt["step"] == 150 and ckpt["optimizer"] is not None and ckpt["scheduler"] is not None
     assert ckpt["config"]["preset"] == "small" and ckpt["config"]["d_scale"] > 0
 
 

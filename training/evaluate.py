@@ -253,7 +253,7 @@ def findings(summaries: list[dict]) -> list[str]:
         if net and bino:
             for ch in ("d", "z"):
                 a, b = net[f"mse_{ch}"], bino[f"mse_{ch}"]
-                verdict = "lower" if a < b else "not lower"
+                verdict = "lower" if a < b else ("equal" if a == b else "higher")
                 out.append(f"{sc}: network MSE {ch.upper()} {_fmt(a)} vs binomial {_fmt(b)}: {verdict}.")
         if net and ada and ada["foam_mean"] > 0:
             share = net["foam_mean"] / ada["foam_mean"]
@@ -261,7 +261,8 @@ def findings(summaries: list[dict]) -> list[str]:
             out.append(f"{sc}: network keeps {100 * share:.1f}% of the adaptive target's mean foam count "
                        f"({verdict} 90%).")
         if net and bino:
-            verdict = "less" if net["flicker_var"] < bino["flicker_var"] else "not less"
+            a, b = net["flicker_var"], bino["flicker_var"]
+            verdict = "less" if a < b else ("equal" if a == b else "more")
             out.append(f"{sc}: network flicker variance {_fmt(net['flicker_var'])} vs binomial "
                        f"{_fmt(bino['flicker_var'])}: {verdict}.")
     return out
@@ -392,12 +393,10 @@ def evaluate(args: argparse.Namespace, log=print) -> Path:
             step = load_checkpoint(checkpoints[m])["step"]
             info[f"{m} checkpoint"] = (f"{checkpoints[m]} ({model.config.arch}/{model.config.preset}, "
                                        f"step {step}, {sum(p.numel() for p in model.parameters())} parameters)")
-    device = args.device
-    if device is None:
-        import warp as wp
+    import warp as wp
 
-        device = "cuda:0" if wp.is_cuda_available() else "cpu"
-    info["device"] = device
+    device = args.device if args.device is not None else ("cuda:0" if wp.is_cuda_available() else "cpu")
+    info["device"] = f"{device} ({wp.get_device(device).name})"
     info["scenes"] = ", ".join(args.scenes)
     info["overrides"] = " ".join(args.overrides) or "none"
     results = [run_method(sc, m, checkpoints, device, args.overrides, args.frames, args.repeats, log)

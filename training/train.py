@@ -107,6 +107,7 @@ class _Dist:
 
 
 def _batch_loss(model, config, batch, device, amp: bool):
+    """Eq 7 on a batch of patches: (mean loss, sum of squared errors, number of terms)."""
     maps = batch["maps"].to(device, non_blocking=True)
     zs = batch["z_stats"].to(device, non_blocking=True)
     D, Z, M, tD, tZ = maps.unbind(1)
@@ -115,9 +116,9 @@ def _batch_loss(model, config, batch, device, amp: bool):
     r_true = residual_target(config, norm, D, Z, tD, tZ)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         r_pred = model(norm.x)
-    sq = ((r_pred.float() - r_true) ** 2 * norm.covered.unsqueeze(1)).sum()
+    loss = residual_loss(r_pred.float(), r_true, norm.covered)
     count = 2.0 * norm.covered.sum()
-    return residual_loss(r_pred.float(), r_true, norm.covered), sq, count
+    return loss, loss.detach() * count.clamp_min(1.0), count
 
 
 def _validate(model, config, loader, ctx: _Dist, amp: bool) -> float:

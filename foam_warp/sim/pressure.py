@@ -59,7 +59,7 @@ class MultigridPreconditioner:
     """
 
     def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
-                 coarse_sweeps: int = 8, coarsest_size: int = 4):
+                 coarse_sweeps: int = 2, coarsest_size: int = 4):
         self.device = wp.get_device(device)
         self.smooth_sweeps = int(smooth_sweeps)
         self.coarse_sweeps = int(coarse_sweeps)
@@ -139,7 +139,7 @@ class PressureSolver:
 
     stats_capacity = 1024
 
-    def __init__(self, grid, config, device, smooth_sweeps: int = 2, coarse_sweeps: int = 8):
+    def __init__(self, grid, config, device, smooth_sweeps: int = 2, coarse_sweeps: int = 2):
         self.device = wp.get_device(device)
         self.shape = tuple(int(n) for n in grid.shape)
         self.preconditioner = str(config.preconditioner)

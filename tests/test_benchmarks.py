@@ -1,0 +1,159 @@
+"""The benchmark harness: a tiny suite end to end, failure recording, the peers' inputs and answers."""
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import warp as wp
+
+from benchmarks import floor, peers, run, suites
+from benchmarks.pressure_cases import assemble_scipy, dam_break_case
+from foam_warp.kernels import pressure as pk
+from foam_warp.sim.grid import Grid
+from foam_warp.sim.pressure import PressureSolver
+
+SOLID = 2
+
+
+def _strict_json(path):
+    def reject(constant):
+        raise ValueError(f"non-standard JSON constant {constant}")
+
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
+def test_tiny_suite_writes_json_markdown_and_plots(device, tmp_path):
+    out = tmp_path / "results.json"
+    run.main(["--device", device, "--suite", "test", "--out", str(out)])
+    r = _strict_json(out)
+    names = [c.name for c in suites.build_cases("test", device)]
+    assert [c["name"] for c in r["cases"]] == names
+    assert r["device"]["name"] == wp.get_device(device).name
+    assert r["versions"]["warp"] == wp.__version__ and r["versions"]["numpy"] == np.__version__
+    assert r["bandwidth"]["GB_s"] > 0
+    for c in r["cases"]:
+        assert c["status"] == "ok", (c["name"], c.get("error"))
+        assert 0 < c["min_ms"] <= c["median_ms"] <= c["max_ms"], c["name"]
+        if "floor_ms" in c["floor"]:
+            assert c["floor"]["ratio"] == pytest.approx(c["median_ms"] / c["floor"]["floor_ms"])
+    by_stage = {c["stage"]: c for c in r["cases"]}
+    assert {p["peer"].split(" ")[0] for p in by_stage["pressure_jacobi"]["peers"]} >= {"scipy.sparse.linalg.cg"}
+    check = by_stage["splat"]["peers"][0]["check"]
+    assert check["coverage_mismatch"] <= 0.002 * check["nodes"]
+    md = out.with_suffix(".md").read_text()
+    for c in r["cases"]:
+        assert f"| {c['stage']} | " in md
+    assert (tmp_path / "results_particles.png").stat().st_size > 0
+    assert (tmp_path / "results_grid.png").stat().st_size > 0
+
+
+def test_failing_case_is_recorded_and_the_suite_goes_on(tmp_path, monkeypatch):
+    def broken():
+        raise RuntimeError("deliberate failure")
+
+    cases = [suites.Case("broken[n=1]", "p2g", broken, {"n": 1}),
+             suites.Case("fine[n=1]", "usd_frame", lambda: {"median_ms": 2.0, "min_ms": 1.0, "max_ms": 3.0}, {"n": 1})]
+    monkeypatch.setattr(suites, "build_cases", lambda suite, device: cases)
+    out = tmp_path / "r.json"
+    run.main(["--device", "cpu", "--suite", "test", "--out", str(out), "--no-plots"])
+    r = _strict_json(out)
+    status = {c["name"]: c["status"] for c in r["cases"]}
+    assert status == {"broken[n=1]": "error", "fine[n=1]": "ok"}
+    assert "deliberate failure" in r["cases"][0]["error"]
+    md = out.with_suffix(".md").read_text()
+    assert "## Failures (1 cases" in md and "`broken[n=1]`: RuntimeError: deliberate failure" in md
+
+
+def test_cases_filter_selects_by_name_or_stage():
+    cases = suites.build_cases("quick", "cpu")
+    picked = run.select(cases, "pressure_mg,splat[particles=10000,*],frame_*[scene=dam_break*")
+    assert [c.name for c in picked] == [c.name for c in cases if c.stage == "pressure_mg"] + [
+        "splat[particles=10000,map=400x300]", "frame_dam_break[scene=dam_break]"]
+
+
+def _brute_force_splat(x, P, W, H, h, radius_scale, radius_z, near, nx, ny):
+    """Eq 1-5 node by node, particle by particle, in float64."""
+    depth = np.full((ny, nx), np.inf)
+    for p in x.astype(np.float64):
+        c = P @ np.append(p, 1.0)
+        if not c[3] > near:
+            continue
+        xp, yp, zp = W * (0.5 + 0.5 * c[0] / c[3]), H * (0.5 + 0.5 * c[1] / c[3]), c[2]
+        rp = radius_scale / c[3]
+        for j in range(ny):
+            for i in range(nx):
+                d2 = (i * h - xp) ** 2 + (j * h - yp) ** 2
+                if d2 <= rp * rp:
+                    depth[j, i] = min(depth[j, i], zp - radius_z * np.sqrt(max(1.0 - d2 / (rp * rp), 0.0)))
+    return depth
+
+
+def test_torch_splat_peer_matches_a_brute_force_reference():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(3)
+    P = np.array([[3.0, 0.0, 0.1, -0.5], [0.0, 3.0, 0.2, -0.3], [0.05, 0.1, -1.0, 2.5], [0.05, 0.1, -1.0, 2.7]])
+    x = rng.uniform([-0.4, -0.3, -0.5], [0.6, 0.5, 0.3], size=(60, 3)).astype(np.float32)
+    x[:3, 2] = 5.0  # behind the camera (w <= near): skipped
+    args = (40.0, 30.0, 2.0, 8.0, 0.05, 0.05, 20, 15)
+    got = peers.torch_splat_depth(torch.from_numpy(x), P, *args, max_candidates=50).numpy()
+    want = _brute_force_splat(x, P, *args)
+    assert np.isfinite(want).sum() > 40
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+    np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=0, atol=1e-5)
+
+
+def test_torch_splat_peer_agrees_with_our_splat(device):
+    torch = pytest.importorskip("torch")
+    from benchmarks.screen_cases import ScreenScene
+
+    scene = ScreenScene(device, 5000, 64, 48)
+    scene.project()
+    cam, m = scene.camera, scene.maps
+    ours = m.maps.depth.numpy()
+    got = peers.torch_splat_depth(wp.to_torch(scene.particle_x), cam.P, cam.width, cam.height, cam.spacing,
+                                  m.radius_scale, m.radius_z, cam.near, m.nx, m.ny)
+    check = peers.compare_depth(ours, got.cpu().numpy())
+    assert check["covered_ours"] > 0.1 * check["nodes"]
+    assert check["coverage_mismatch"] <= 0.002 * check["nodes"]
+    assert check["max_abs_difference"] < 1e-5
+    assert torch.isfinite(got).sum().item() == check["covered_peer"]
+
+
+def test_assembled_matrix_is_the_warp_operator(device):
+    cell_type, fu, fv, fw = dam_break_case(10, seed=1)
+    cell_type[1:3, 1:4, 4:6] = SOLID
+    cell_type[:, 0, 8:] = SOLID
+    A, b, cells = assemble_scipy(cell_type, fu, fv, fw)
+    solver = PressureSolver(Grid((0.0, 0.0, 0.0), 0.1, cell_type.shape),
+                            SimpleNamespace(preconditioner="jacobi", tolerance=1e-6, max_iterations=500), device)
+    faces = [wp.array(f, dtype=float, device=device) for f in (fu, fv, fw)]
+    solver.assemble(wp.array(cell_type, dtype=wp.int32, device=device), *faces)
+    x = np.random.default_rng(0).standard_normal(cell_type.size).astype(np.float32)
+    x_wp = wp.array(x, dtype=float, device=device)
+    z = wp.zeros_like(x_wp)
+    pk.laplacian(cell_type.shape, solver.level_diag, x_wp, z, 1.0, 0.0, z)
+    np.testing.assert_allclose(z.numpy()[cells], A @ x[cells].astype(np.float64), rtol=1e-5, atol=1e-5)
+    inactive = np.setdiff1d(np.arange(cell_type.size), cells)
+    assert np.all(z.numpy()[inactive] == 0.0)
+
+
+def test_warp_solution_solves_the_peers_system(device):
+    p, stats = peers.warp_pressure_solution(device, 12, "mg", 1e-5)
+    _, _, A, b, _ = peers.pressure_system(12)
+    assert stats["converged"]
+    assert peers.relative_residual(A, b, p) < 3e-5
+    import scipy.sparse.linalg as sla
+
+    exact = sla.spsolve(A.tocsc(), b)
+    assert peers.relative_difference(p, exact) < 1e-3
+
+
+def test_floor_byte_model_and_ratio():
+    assert floor.faces_of(8) == 3 * 8 * 8 * 9
+    f = floor.floor("p2g", {"particles": 1000, "res": 8, "median_ms": 1.0}, bandwidth_GB_s=10.0)
+    assert f["bytes"] == 24 * 1000 + 12 * 1728
+    assert f["floor_ms"] == pytest.approx(f["bytes"] / 1e10 * 1e3)
+    assert f["ratio"] == pytest.approx(1.0 / f["floor_ms"])
+    assert "note" in floor.floor("denoise_small", {"median_ms": 1.0}, 10.0)
+    bw = floor.measure_bandwidth("cpu", nbytes=1 << 20, repeat=3)
+    assert bw["GB_s"] > 0 and bw["bytes_moved"] == 2 * (1 << 20)
