@@ -25,7 +25,6 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
-from .timing import measure
 
 
 def _host_measure(fn, warmup: int, repeat: int, sync=None) -> dict:

@@ -19,7 +19,6 @@ timed call advances the scene by one more frame, so the state moves on between r
 """
 from __future__ import annotations
 
-import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,10 +29,6 @@ import warp as wp
 from .timing import measure
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
-
-STAGES = ("p2g", "p2g_shuffled", "g2p_advect", "pressure_jacobi", "pressure_mg", "step", "splat", "filter_binomial",
-          "filter_adaptive", "curvature", "foam_candidates_marching", "foam_emit", "foam_advect", "denoise",
-          "usd_frame", "frame")
 
 
 @dataclass
@@ -73,7 +68,7 @@ class Plan:
     foam_res: int
     usd: list[tuple[int, int]]  # (water, foam) particles per USD frame
     denoise: list[str]  # network presets
-    frames: list[tuple[str, list[str]]]  # (scene, overrides)
+    frames: list[tuple]  # (scene, overrides) or (scene, overrides, warm-up frames before the timed ones)
     warmup: int
     repeat: int
     slow_repeat: int  # pressure, steps, denoiser, USD
@@ -83,48 +78,47 @@ class Plan:
     targets: bool = False
 
 
-def _frames(*items):
-    return list(items)
-
-
 SMALL_SCREEN = ["screen.resolution=[100, 75]"]
+# Frames of the dam break compared with Blender FLIP Fluids are timed from frame 16 (t = 0.5 s), with
+# the column collapsed and running up the far wall, rather than while it is still nearly at rest.
+YARDSTICK_WARMUP_FRAMES = 15
 
 PLANS: dict[tuple[str, bool], Plan] = {
     ("test", False): Plan(
         particles=[2000], particle_res=16, shuffled=[], grid=[8, 12], step_grid=[8], splat=[2000], map=(40, 30),
-        map_particles=2000, foam=[1000], foam_res=16, usd=[(1000, 100)], denoise=[],
-        frames=_frames(("dam_break", ["domain.resolution=8", "screen.resolution=[40, 30]"])),
+        map_particles=2000, foam=[1000], foam_res=16, usd=[(1000, 100)], denoise=["small"],
+        frames=[("dam_break", ["domain.resolution=8", "screen.resolution=[40, 30]"])],
         warmup=1, repeat=2, slow_repeat=2, frame_warmup=1, frame_repeat=1),
     ("quick", False): Plan(
         particles=[10_000, 100_000, 300_000], particle_res=48, shuffled=[300_000], grid=[16, 24, 32, 48],
         step_grid=[16, 32], splat=[10_000, 100_000, 1_000_000], map=(400, 300), map_particles=300_000,
         foam=[10_000, 100_000], foam_res=32, usd=[(10_000, 1_000), (100_000, 10_000)], denoise=["small"],
-        frames=_frames(("dam_break", []),
-                       ("two_boxes", ["domain.resolution=32", "denoiser.kind=adaptive",
-                                      "screen.resolution=[200, 150]"])),
+        frames=[("dam_break", []),
+                ("two_boxes", ["domain.resolution=32", "denoiser.kind=adaptive",
+                               "screen.resolution=[200, 150]"])],
         warmup=1, repeat=5, slow_repeat=3, frame_warmup=1, frame_repeat=2),
     ("full", False): Plan(
         particles=[10_000, 100_000, 1_000_000], particle_res=80, shuffled=[1_000_000], grid=[16, 32, 48, 64],
         step_grid=[16, 32, 48], splat=[10_000, 100_000, 1_000_000], map=(400, 300), map_particles=1_000_000,
         foam=[10_000, 100_000, 1_000_000], foam_res=64,
         usd=[(10_000, 1_000), (100_000, 10_000), (1_000_000, 100_000)], denoise=["small"],
-        frames=_frames(("dam_break", ["domain.resolution=32", "time.cfl=5.0"]),
-                       ("dam_break", ["domain.resolution=64", "time.cfl=5.0"]),
-                       ("two_boxes", ["domain.resolution=48", "denoiser.kind=adaptive"])),
-        warmup=1, repeat=5, slow_repeat=3, frame_warmup=1, frame_repeat=2),
+        frames=[("dam_break", ["domain.resolution=32", "time.cfl=5.0"]),
+                ("dam_break", ["domain.resolution=64", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES),
+                ("two_boxes", ["domain.resolution=48", "denoiser.kind=adaptive"])],
+        warmup=1, repeat=5, slow_repeat=3, frame_warmup=1, frame_repeat=3),
     ("paper", False): Plan(
         particles=[1_700_000], particle_res=150, shuffled=[1_700_000], grid=[150], step_grid=[150],
         splat=[1_700_000, 3_300_000], map=(400, 300), map_particles=1_700_000, foam=[1_000_000], foam_res=150,
         usd=[(1_700_000, 100_000)], denoise=["paper"],
-        frames=_frames(("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])),
+        frames=[("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])],
         warmup=1, repeat=3, slow_repeat=2, frame_warmup=1, frame_repeat=2, targets=True),
     ("quick", True): Plan(
         particles=[10_000, 100_000, 1_000_000], particle_res=128, shuffled=[1_000_000], grid=[32, 64, 128],
         step_grid=[32, 64], splat=[10_000, 100_000, 1_000_000], map=(400, 300), map_particles=1_000_000,
         foam=[10_000, 100_000, 1_000_000], foam_res=128, usd=[(10_000, 1_000), (100_000, 10_000)],
         denoise=["small", "paper"],
-        frames=_frames(("dam_break", ["domain.resolution=32"]),
-                       ("two_boxes", ["domain.resolution=64", "denoiser.kind=adaptive"])),
+        frames=[("dam_break", ["domain.resolution=32"]),
+                ("two_boxes", ["domain.resolution=64", "denoiser.kind=adaptive"])],
         warmup=3, repeat=10, slow_repeat=5, frame_warmup=2, frame_repeat=5),
     ("full", True): Plan(
         particles=[10_000, 100_000, 1_000_000, 3_000_000, 10_000_000], particle_res=160,
@@ -132,23 +126,24 @@ PLANS: dict[tuple[str, bool], Plan] = {
         splat=[10_000, 100_000, 1_000_000, 3_300_000, 10_000_000], map=(400, 300), map_particles=1_700_000,
         foam=[10_000, 100_000, 1_000_000, 10_000_000], foam_res=150,
         usd=[(10_000, 1_000), (100_000, 10_000), (1_000_000, 100_000), (2_000_000, 1_000_000)],
-        denoise=["small", "paper"],
-        frames=_frames(("dam_break", ["domain.resolution=64", "time.cfl=5.0"]),
-                       ("dam_break", ["domain.resolution=128", "time.cfl=5.0"]),
-                       ("two_boxes", [])),
+        denoise=["small", "compact", "paper"],
+        frames=[("dam_break", ["domain.resolution=64", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES),
+                ("dam_break", ["domain.resolution=128", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES),
+                ("two_boxes", [])],
         warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=5),
     ("paper", True): Plan(
         particles=[1_700_000], particle_res=150, shuffled=[1_700_000], grid=[150], step_grid=[150],
         splat=[1_700_000, 3_300_000], map=(400, 300), map_particles=1_700_000, foam=[1_000_000], foam_res=150,
         usd=[(1_700_000, 100_000)], denoise=["paper"],
-        frames=_frames(("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])),
+        frames=[("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])],
         warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=10, targets=True),
 }
 PLANS[("test", True)] = PLANS[("test", False)]
 
 SUITES = ("test", "quick", "full", "paper")
 
-# DESIGN.md section 8, on the kind of device each was measured on.
+# DESIGN.md section 8. Blender FLIP Fluids (CPU only) is what a user compares both our CPU and our GPU
+# frames with; the plain CUDA kernels were measured on an H100.
 BLENDER_FLIP = {64: {"what": "Blender FLIP Fluids 1.8.5, 2 CPU cores (3.66 s on 1)", "median_ms": 2290.0},
                 128: {"what": "Blender FLIP Fluids 1.8.5, 2 CPU cores", "median_ms": 16700.0}}
 CUDA_YARDSTICKS = {
@@ -195,10 +190,12 @@ def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1
         "case": "frame", "scene": scene, "overrides": list(overrides), "res": config.domain.resolution,
         "grid": list(sim.solver.grid.shape), "screen": list(config.screen.resolution),
         "denoiser": config.denoiser.kind, "foam_enabled": config.foam.enabled, "steps_per_frame": steps,
-        "build_s": build_s, "warmup_s": warmup_s, **timing,
+        "build_s": build_s, "warmup_frames": warmup_frames, "warmup_s": warmup_s,
+        "timed_frames": [r.get("frame") for r in records], **timing,
         "ms_per_step": timing["median_ms"] / steps,
         "stages_ms": {k: v["mean_ms"] for k, v in sim.clock.summary().items()},
         "particles": last.get("particles"),
+        "substeps": [r.get("substeps") for r in records],
         "pressure_iterations": [r.get("pressure_iterations") for r in records],
         "pressure_failures": sum(int(r.get("pressure_failures") or 0) for r in records),
         "frame_wall_ms": [r.get("wall_ms") for r in records],
@@ -310,14 +307,15 @@ def build_cases(suite: str, device) -> list[Case]:
         add("usd_frame", lambda a=n_water, b=n_foam: io_cases.bench_usd_frame(a, b, repeats=rs, warmup=1),
             {"water": n_water, "foam": n_foam}, axis="particles", x=n_water)
 
-    for scene, overrides in p.frames:
+    for scene, overrides, *skip in p.frames:
+        warm = skip[0] if skip else p.frame_warmup
         label = _override_label(overrides)
         res = int(label["res"]) if "res" in label else None
-        yard = BLENDER_FLIP.get(res) if (not cuda and scene == "dam_break") else None
+        yard = BLENDER_FLIP.get(res) if scene == "dam_break" and "cfl" in label else None
         add(f"frame_{scene}",
-            lambda scene=scene, overrides=overrides: bench_frame(device, scene, overrides,
-                                                                 warmup_frames=p.frame_warmup,
-                                                                 frames=p.frame_repeat),
+            lambda scene=scene, overrides=overrides, warm=warm: bench_frame(device, scene, overrides,
+                                                                            warmup_frames=warm,
+                                                                            frames=p.frame_repeat),
             {"scene": scene, **label}, yardstick=yard,
             target_ms=TARGETS["frame_step"] if p.targets and scene == "two_boxes" and "denoiser" not in label else None,
             target_of="ms_per_step")

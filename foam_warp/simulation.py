@@ -72,7 +72,8 @@ class Simulation:
         self.out_dir = Path(scene.output.dir)
         self.clock = StageClock(self.device)
 
-        self.solver = FlipSolver(scene, self.device)
+        scene_dir = self.scene_path.parent if self.scene_path else Path(".")
+        self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
         self.camera = Camera(scene.camera, scene.screen)
         self.screen = ScreenMaps(self.camera, scene.screen, self.solver.grid.dx,
                                  self.solver.water.capacity, self.device)

@@ -51,8 +51,9 @@ def test_failing_case_is_recorded_and_the_suite_goes_on(tmp_path, monkeypatch):
     def broken():
         raise RuntimeError("deliberate failure")
 
-    cases = [suites.Case("broken[n=1]", "p2g", broken, {"n": 1}),
-             suites.Case("fine[n=1]", "usd_frame", lambda: {"median_ms": 2.0, "min_ms": 1.0, "max_ms": 3.0}, {"n": 1})]
+    cases = [suites.Case("broken[n=1]", "p2g", broken, {"n": 1}, target_ms=0.5),
+             suites.Case("fine[n=1]", "usd_frame", lambda: {"median_ms": 2.0, "min_ms": 1.0, "max_ms": 3.0}, {"n": 1},
+                         target_ms=1.5, yardstick={"what": "a yardstick", "median_ms": 4.0})]
     monkeypatch.setattr(suites, "build_cases", lambda suite, device: cases)
     out = tmp_path / "r.json"
     run.main(["--device", "cpu", "--suite", "test", "--out", str(out), "--no-plots"])
@@ -60,8 +61,14 @@ def test_failing_case_is_recorded_and_the_suite_goes_on(tmp_path, monkeypatch):
     status = {c["name"]: c["status"] for c in r["cases"]}
     assert status == {"broken[n=1]": "error", "fine[n=1]": "ok"}
     assert "deliberate failure" in r["cases"][0]["error"]
+    fine = r["cases"][1]
+    assert fine["target"]["met"] is False and fine["target"]["missed_by_ms"] == pytest.approx(0.5)
+    assert fine["yardstick"]["ours_over_yardstick"] == pytest.approx(0.5)
     md = out.with_suffix(".md").read_text()
     assert "## Failures (1 cases" in md and "`broken[n=1]`: RuntimeError: deliberate failure" in md
+    assert "| broken[n=1] | median_ms | 0.5 |  | not measured (the case failed) |" in md
+    assert "| fine[n=1] | median_ms | 1.5 | 2 | missed by 0.5 ms (1.33x the target) |" in md
+    assert "| fine[n=1] | a yardstick | 4 | 2 | 0.5 |" in md
 
 
 def test_cases_filter_selects_by_name_or_stage():
