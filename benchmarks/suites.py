@@ -134,7 +134,7 @@ PLANS: dict[tuple[str, bool], Plan] = {
     ("paper", True): Plan(
         particles=[1_700_000], particle_res=150, shuffled=[1_700_000], grid=[150], step_grid=[150],
         splat=[1_700_000, 3_300_000], map=(400, 300), map_particles=1_700_000, foam=[1_000_000], foam_res=150,
-        usd=[(1_700_000, 100_000)], denoise=["paper"],
+        usd=[(1_700_000, 100_000)], denoise=["compact", "paper"],
         frames=[("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])],
         warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=10, targets=True),
 }

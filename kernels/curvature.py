@@ -38,6 +38,8 @@ camera).
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def node_point(w: float, i: int, j: int, nx: int, ny: int, inv_fx: float, inv_fy: float):

@@ -17,6 +17,8 @@ Sizes (per output node, in both passes):
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def adaptive_size(d: float, alpha: float, eta: float, max_size: int):

@@ -17,6 +17,8 @@ to run. Particles with ``w <= near`` (at or behind the near plane) are skipped.
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 EMPTY_KEY = wp.constant(wp.uint64(0xFFFFFFFFFFFFFFFF))
 SIGN_BIT = wp.constant(wp.uint32(0x80000000))
 LOW_BITS = wp.constant(wp.uint64(0xFFFFFFFF))

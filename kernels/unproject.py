@@ -11,6 +11,8 @@ and the point is the first three components of that product (Eq 9).
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def unproject(Q: wp.mat44, W: float, H: float, xp: float, yp: float, zp: float):

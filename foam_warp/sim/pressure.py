@@ -43,6 +43,7 @@ class MultigridLevel:
 
 
 def coarse_shape(shape):
+    """Cells per axis of the next coarser level: ceil(n / 2)."""
     return tuple((n + 1) // 2 for n in shape)
 
 
