@@ -82,7 +82,8 @@ class Simulation:
         if scene.foam.enabled:
             from .foam.system import FoamSystem
 
-            self.foam = FoamSystem(scene.foam, self.solver.grid, self.camera, scene.seed, self.device)
+            self.foam = FoamSystem(scene.foam, self.solver.grid, self.camera, scene.seed, self.device,
+                                   gravity=scene.fluid.gravity)
 
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))

@@ -7,7 +7,7 @@ diagonal) or by one geometric multigrid V-cycle (``MultigridPreconditioner``, af
 Sifakis & Teran 2010), and subtracts the pressure gradient. Pressure is in units of
 velocity * dx (dt / rho and dx folded in). Everything is allocated at construction; on CUDA a
 projection is one graph: captured into the caller's graph when one is being captured, else into
-a graph of its own, cached per set of input arrays. Iterations, relative residual and
+a graph of its own, kept for the last set of input arrays. Iterations, relative residual and
 convergence of every solve are recorded on the device and read back by ``read_stats``.
 """
 from __future__ import annotations
@@ -185,7 +185,8 @@ class PressureSolver:
             self._host_iter = wp.zeros(1, dtype=int, device=d)
             self._host_rsq = wp.zeros(1, dtype=float, device=d)
             self._host_atolsq = wp.zeros(1, dtype=float, device=d)
-        self._graphs = {}
+        self._graph = None
+        self._graph_key = None
 
     def _matvec(self, x, y, z, alpha, beta):
         pk.laplacian(self.shape, self.level_diag, x, y, alpha, beta, z)
@@ -197,17 +198,16 @@ class PressureSolver:
         """Solves A p = -div u on FLUID cells and subtracts grad p from the faces (in place).
 
         Graph-capturable on CUDA; when called outside a capture there, the projection runs as a
-        graph captured on the first call with these arrays.
+        graph of its own, captured again only when the arrays change.
         """
         d = self.device
         if d.is_cuda and self.device_loop and not d.is_capturing:
             key = (cell_type.ptr, face_u.ptr, face_v.ptr, face_w.ptr)
-            graph = self._graphs.get(key)
-            if graph is None:
+            if self._graph_key != key:
                 with wp.ScopedCapture(device=d) as capture:
                     self._project(cell_type, face_u, face_v, face_w)
-                graph = self._graphs[key] = capture.graph
-            wp.capture_launch(graph)
+                self._graph, self._graph_key = capture.graph, key
+            wp.capture_launch(self._graph)
         else:
             self._project(cell_type, face_u, face_v, face_w)
 
