@@ -352,7 +352,7 @@ class ForceConfig(_Model):
     type: Literal["vortex"] = Field(description="vortex")
     center: Vec3 = Field(description="a point on the vortex axis (m)")
     axis: Direction = Field((0.0, 1.0, 0.0), description="vortex axis direction")
-    strength: float = Field(description="strength (m^5/s^2 so that F is an acceleration); the sign sets the turning sense")
+    strength: float = Field(description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense")
     softening: float = Field(0.01, gt=0, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
 
 
