@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from foam_warp.io.atomic import atomic_write, atomic_write_text
 from foam_warp.scene.errors import UserError
 
 SHARD_ARRAYS = ("raw_D", "raw_Z", "M", "tgt_D", "tgt_Z")
@@ -53,16 +54,8 @@ def write_shard(path, arrays: dict[str, np.ndarray], meta: dict) -> None:
         raise ValueError(f"shard arrays must share one (n, H, W) shape, got {shapes}")
     data = {k: np.ascontiguousarray(arrays[k], dtype=np.float32) for k in SHARD_ARRAYS}
     data["meta"] = np.array(json.dumps(meta))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb") as f:
+        np.savez_compressed(f, **data)
 
 
 def read_shard_meta(path) -> dict:
@@ -94,10 +87,7 @@ def write_manifest(data_dir) -> dict:
         "frames": sum(s["frames"] for s in shards),
     }
     manifest["shapes"] = [list(s) for s in manifest["shapes"]]
-    fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".tmp", dir=data_dir)
-    with os.fdopen(fd, "w") as f:
-        json.dump(manifest, f, indent=1)
-    os.replace(tmp, data_dir / "manifest.json")
+    atomic_write_text(data_dir / "manifest.json", json.dumps(manifest, indent=1))
     return manifest
 
 

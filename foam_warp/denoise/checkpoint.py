@@ -12,15 +12,14 @@ not match) raises CheckpointError(path, reason), which the CLIs print without a 
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 import zipfile
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from ..io.atomic import atomic_write
 from ..scene.errors import UserError
 from .model import NetworkConfig, ResidualNet, build_model
 
@@ -74,16 +73,8 @@ def save_checkpoint(path, model: nn.Module, config: NetworkConfig | dict, optimi
         "step": int(step),
         "extra": json.loads(json.dumps(extra or {})),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb") as f:
+        torch.save(payload, f)
     return path
 
 
