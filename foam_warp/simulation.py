@@ -199,22 +199,13 @@ class Simulation:
         if out.preview:
             self._write_preview(frame)
 
-    def _map_channels(self) -> dict:
-        m = self.screen.maps
-        return {
-            "Z": m.depth.numpy(), "D": m.accel.numpy(), "Zstar": m.depth_f.numpy(),
-            "Dstar": m.accel_f.numpy(), "F": m.curvature.numpy(), "C": m.candidate.numpy(),
-            "M": m.mask.numpy(),
-        }
-
     def _write_maps(self, frame: int) -> None:
         from .io import exr
 
-        ch = self._map_channels()
+        ch = self.screen.channels()
         maps_dir = self.out_dir / "maps"
         maps_dir.mkdir(parents=True, exist_ok=True)
-        exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.camera.P,
-                       units={"Z": "clip-space z' (m)", "D": "m/s", "F": "1/m"})
+        exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.camera.P)
         if self.scene.output.preview:
             mask = ch["M"] > 0
             d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
