@@ -32,3 +32,17 @@ def test_scene_runs_tiny(path, tmp_path, device):
     assert (out / "maps" / "0002.exr").exists()
     assert (out / "preview" / "0002.png").exists()
     assert (out / "run.json").exists()
+
+
+def test_shipped_network_denoiser_in_the_loop(tmp_path, device):
+    """`denoiser: {kind: network, checkpoint: default}` loads the shipped weights and cleans the maps."""
+    path = SCENES[0].parent / "two_boxes.yaml"
+    overrides = [o for o in TINY if not o.startswith("denoiser")] + [
+        "denoiser.kind=network", "denoiser.checkpoint=default", f"output.dir={tmp_path}", "output.usd=false"]
+    sim = Simulation(load_scene(path, overrides), scene_path=path, device=device)
+    sim.run()
+    ch = sim.screen.channels()
+    covered = ch["M"] > 0
+    assert covered.any()
+    assert np.isfinite(ch["Zstar"][covered]).all() and np.isfinite(ch["Dstar"][covered]).all()
+    assert (ch["Dstar"][~covered] == 0).all() and np.isinf(ch["Zstar"][~covered]).all()
