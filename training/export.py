@@ -33,7 +33,7 @@ def model_card(run: Path, ckpt: dict, model, data: dict | None, metrics: dict, e
         " samples/s",
         f"- loss (MSE on the normalised residual, Eq 7): validation {metrics.get('initial_val_loss', float('nan')):.4f}"
         f" untrained -> {metrics.get('best_val_loss', float('nan')):.4f} best; last train {metrics.get('train_loss', float('nan')):.4f}",
-        f"- run folder: `{run.name}` (loss curve: `training/report/loss_network_small.png`)",
+        f"- run folder: `{run.name}` (loss curve `loss.png` there)",
     ]
     if data:
         lines += [
