@@ -69,6 +69,17 @@ def test_shards_manifest_and_cache(data_dir):
     np.testing.assert_allclose(store.z_stats(5), [zs.mean(), zs.std()], rtol=1e-6)
 
 
+def test_several_data_folders_merge(data_dir, tmp_path):
+    other = make_synthetic(tmp_path / "other", shards=1, frames=3, seed=5)
+    store = MapStore([data_dir, other], cache_dir=tmp_path / "cache")
+    assert len(store.shards) == 3 and len(store.frames) == 11
+    with np.load(other / "shard-00000.npz") as z:  # the same file name in two folders stays apart
+        np.testing.assert_array_equal(store.maps(9)[0], z["raw_D"][1])
+    assert (tmp_path / "cache" / "1-other" / "shard-00000" / "maps.npy").exists()
+    with pytest.raises(DatasetError, match="no such data folder"):
+        MapStore([data_dir, tmp_path / "missing"])
+
+
 def test_split_is_deterministic_and_disjoint(data_dir, tmp_path):
     store = MapStore(data_dir)
     tr, va = split_frames(store, "frame", 0.25)
@@ -121,6 +132,14 @@ def test_loss_falls_on_synthetic_set(data_dir, tmp_path):
     ckpt = load_checkpoint(run / "last.pt")
     assert ckpt["step"] == 150 and ckpt["optimizer"] is not None and ckpt["scheduler"] is not None
     assert ckpt["config"]["preset"] == "small" and ckpt["config"]["d_scale"] > 0
+
+
+def test_time_limit_stops_with_a_checkpoint(data_dir, tmp_path):
+    run = tmp_path / "run"
+    metrics = train(_train_args(data_dir, run, "--steps", "100000", "--val-every", "1000", "--time-limit", "1e-9"))
+    assert metrics["stopped_at_time_limit"] and metrics["steps"] == 10  # the first check, at step 10
+    assert load_checkpoint(run / "last.pt")["step"] == 10
+    assert [h["step"] for h in json.loads((run / "history.json").read_text())] == [0, 10]
 
 
 def test_resume_continues_from_last(data_dir, tmp_path):
@@ -367,3 +386,20 @@ def test_evaluate_end_to_end_with_fake_simulation(tmp_path, fake_backend):
     assert summary["none"]["flicker_var"] > summary["adaptive"]["flicker_var"]
     assert all(s["frames"] == 4 and s["ms_per_map"] > 0 for s in summary.values())
     assert "step 12" in path.read_text()
+
+
+def test_export_writes_half_weights_and_card(data_dir, tmp_path):
+    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
+    from training import export
+
+    run = tmp_path / "run"
+    train(_train_args(data_dir, run, "--steps", "2", "--val-every", "2"))
+    other = make_synthetic(tmp_path / "other", shards=1, frames=2, seed=4)
+    out = tmp_path / "weights" / "default.pt"
+    assert export.main([str(run), "--data", str(data_dir), str(other), "--out", str(out)]) == 0
+    card = (out.parent / "MODEL_CARD.md").read_text()
+    assert "preset `small`" in card and "10 frames in 3 shards" in card
+    ckpt = load_checkpoint(out)
+    assert all(v.dtype == torch.float16 for v in ckpt["model"].values() if v.is_floating_point())
+    assert build_model_from_checkpoint(out).config.preset == "small"
+    assert export.main([str(tmp_path / "nothing"), "--out", str(out)]) == 2  # clear error, no traceback

@@ -155,28 +155,45 @@ class ShardInfo:
 
 
 class MapStore:
-    """Every frame of a data folder, memory-mapped; frames are (shard index, frame index) pairs."""
+    """Every frame of one or more data folders, memory-mapped; frames are (shard index, frame
+    index) pairs over the shards of all folders in the order given.
+
+    ``data_dir`` is a folder or a list of folders (e.g. runs generated at several grid
+    resolutions). Each folder's cache is ``<folder>/cache`` unless ``cache_dir`` is given; with
+    several folders and one ``cache_dir``, folder ``i`` caches under ``cache_dir/<i>-<name>``.
+    """
 
     def __init__(self, data_dir, cache_dir=None):
-        self.data_dir = Path(data_dir)
-        if not self.data_dir.is_dir():
-            raise DatasetError(self.data_dir, "no such data folder")
-        paths = scan_shards(self.data_dir)
-        if not paths:
-            raise DatasetError(self.data_dir, f"no {SHARD_GLOB} files (run python -m training.generate first)")
-        self.cache_dir = Path(cache_dir) if cache_dir is not None else self.data_dir / "cache"
+        dirs = [Path(d) for d in data_dir] if isinstance(data_dir, (list, tuple)) else [Path(data_dir)]
+        if not dirs:
+            raise DatasetError(".", "no data folder given")
+        self.data_dir = dirs[0]
+        self.data_dirs = dirs
         self.shards: list[ShardInfo] = []
         self._maps: list[np.ndarray] = []
         self._zstats: list[np.ndarray] = []
-        for p in paths:
-            cache = self.cache_dir / p.stem
-            if not _cache_fresh(p, cache):
-                _build_cache(p, cache)
-            maps = np.load(cache / "maps.npy", mmap_mode="r")
-            meta = json.loads((cache / "source.json").read_text()).get("meta", {})
-            self._maps.append(maps)
-            self._zstats.append(np.load(cache / "zstats.npy"))
-            self.shards.append(ShardInfo(p, maps.shape[0], (maps.shape[2], maps.shape[3]), meta))
+        for i, folder in enumerate(dirs):
+            if not folder.is_dir():
+                raise DatasetError(folder, "no such data folder")
+            paths = scan_shards(folder)
+            if not paths:
+                raise DatasetError(folder, f"no {SHARD_GLOB} files (run python -m training.generate first)")
+            if cache_dir is None:
+                cache_root = folder / "cache"
+            elif len(dirs) == 1:
+                cache_root = Path(cache_dir)
+            else:
+                cache_root = Path(cache_dir) / f"{i}-{folder.resolve().name}"
+            for p in paths:
+                cache = cache_root / p.stem
+                if not _cache_fresh(p, cache):
+                    _build_cache(p, cache)
+                maps = np.load(cache / "maps.npy", mmap_mode="r")
+                meta = json.loads((cache / "source.json").read_text()).get("meta", {})
+                self._maps.append(maps)
+                self._zstats.append(np.load(cache / "zstats.npy"))
+                self.shards.append(ShardInfo(p, maps.shape[0], (maps.shape[2], maps.shape[3]), meta))
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else dirs[0] / "cache"
         self.frames = [(s, f) for s, info in enumerate(self.shards) for f in range(info.frames)]
         if not self.frames:
             raise DatasetError(self.data_dir, "the shards hold no frames")

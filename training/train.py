@@ -42,11 +42,15 @@ from training.dataset import MapStore, PatchDataset, estimate_normalization, spl
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", required=True, help="folder of shard-*.npz files (training.generate)")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="folder(s) of shard-*.npz files (training.generate); several are merged")
     p.add_argument("--out", required=True, help="run folder for checkpoints, curves and metrics")
     p.add_argument("--arch", choices=ARCHS, default=None, help="network (default unet; on resume: the checkpoint's)")
     p.add_argument("--preset", choices=PRESETS, default=None, help="sizes (default paper; on resume: the checkpoint's)")
     p.add_argument("--steps", type=int, default=5000, help="total optimiser steps")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
+                   help="stop after this much wall time (validating and checkpointing first); "
+                        "--resume continues towards --steps")
     p.add_argument("--batch", type=int, default=16, help="patches per step and process")
     p.add_argument("--patch", type=int, default=128, help="patch size in map nodes")
     p.add_argument("--lr", type=float, default=2e-4, help="initial learning rate")
@@ -232,7 +236,7 @@ def _train(args, ctx: _Dist) -> dict:
 
     extra_base = {
         "train_args": {k: v for k, v in vars(args).items()},
-        "data": {"dir": str(Path(args.data).resolve()), "shards": len(store.shards),
+        "data": {"dirs": [str(Path(d).resolve()) for d in args.data], "shards": len(store.shards),
                  "train_frames": len(train_ids), "val_frames": len(val_ids),
                  "scenes": sorted({s.meta.get("scene", "") for s in store.shards})},
         "world_size": ctx.world,
@@ -265,7 +269,9 @@ def _train(args, ctx: _Dist) -> dict:
     run_n = 0
     t0, samples, t_excluded = None, 0, 0.0  # validation and checkpoint time is not training time
     val_loss = history[-1]["val_loss"] if history else math.inf
-    while step < args.steps:
+    deadline = time.perf_counter() + 60.0 * args.time_limit if args.time_limit else None
+    stopped_early = False
+    while step < args.steps and not stopped_early:
         train_set.set_epoch(step)  # unique per data pass, also after a resume
         if train_sampler is not None:
             train_sampler.set_epoch(step)
@@ -288,7 +294,13 @@ def _train(args, ctx: _Dist) -> dict:
             else:
                 samples += args.batch * ctx.world
             bar.update(1)
-            if step % args.val_every == 0 or step == args.steps:
+            if deadline is not None and step < args.steps and step % 10 == 0:
+                # every rank reaches this at the same step, so the decision is collective
+                late = time.perf_counter() > deadline
+                if ctx.world > 1:
+                    late = bool(ctx.all_sum(torch.tensor([float(late)], device=device)).item() > 0)
+                stopped_early = late
+            if step % args.val_every == 0 or step == args.steps or stopped_early:
                 train_loss = float(ctx.all_sum(run_loss.clone()) / (run_n * ctx.world))
                 run_loss.zero_()
                 run_n = 0
@@ -301,6 +313,8 @@ def _train(args, ctx: _Dist) -> dict:
                     save(step, val_loss)
                 ctx.barrier()
                 t_excluded += time.perf_counter() - tv
+            if stopped_early:
+                break
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     elapsed = time.perf_counter() - t0 - t_excluded if t0 is not None else 0.0
@@ -308,6 +322,7 @@ def _train(args, ctx: _Dist) -> dict:
     metrics = {
         "steps": step,
         "steps_this_run": step - start_step,
+        "stopped_at_time_limit": stopped_early,
         "batch_per_process": args.batch,
         "world_size": ctx.world,
         "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
