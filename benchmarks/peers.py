@@ -163,9 +163,13 @@ def cupy_cg(A, b, tolerance: float, max_iterations: int, warmup: int = 2, repeat
 
 
 PRESSURE_PEER_MAX_CPU_CELLS = 64**3
-# Both solutions count as the same answer when each meets the tolerance on the assembled float64
-# system, within this factor: our CG stops on its float32 residual estimate.
-SAME_ANSWER_SLACK = 2.0
+# The same answer: the two pressures differ by at most this, relative (|p - p_peer| / |p_peer|).
+# Whether each solver met the tolerance is reported beside it, on the assembled float64 system
+# within TOLERANCE_SLACK: a float32 CG (ours, and cupyx in float32) stops on its recurrence
+# residual, and from about 150^3 cells the true residual of a float32 Jacobi-PCG lies 2-4x above
+# 1e-5 for ours and cupyx alike (they take the same iteration counts and agree to ~1e-7).
+SAME_ANSWER_RELATIVE_DIFFERENCE = 1e-3
+TOLERANCE_SLACK = 2.0
 
 
 @functools.lru_cache(maxsize=8)
@@ -214,7 +218,9 @@ def pressure_peers(device, ours: dict, tolerance: float, max_iterations: int = 1
             record["check"] = {"relative_difference": relative_difference(p_ours, x),
                                "ours_relative_residual": ours_residual, "peer_relative_residual": peer_residual,
                                "tolerance": tolerance, "rows": int(A.shape[0]), "nnz": int(A.nnz),
-                               "same_answer": max(ours_residual, peer_residual) <= SAME_ANSWER_SLACK * tolerance}
+                               "ours_meets_tolerance": ours_residual <= TOLERANCE_SLACK * tolerance,
+                               "peer_meets_tolerance": peer_residual <= TOLERANCE_SLACK * tolerance,
+                               "same_answer": relative_difference(p_ours, x) <= SAME_ANSWER_RELATIVE_DIFFERENCE}
         out.append(_speedup(record, ours))
     return out
 
@@ -274,12 +280,19 @@ def torch_splat_depth(x, P, W: float, H: float, h: float, radius_scale: float, r
 
 # float32 rounding differs between Warp and torch (fused multiply-adds, the order of the matrix
 # product), so a node exactly on a disc's rim may fall either side and depths differ by a few ulp.
+# Near a rim the depth z_p - radius_z sqrt(1 - d^2 / r_p^2) is steep in d: a few-ulp change of
+# the projected position (pixels up to ~800, ulp 6e-5) moves a rim node's depth by up to ~0.5%
+# of radius_z. So: at most this fraction of nodes covered by one map only, every common node
+# within 1e-5 m + 1% of radius_z, and at least 99% of them within 1e-5 m.
 SPLAT_MISMATCH_FRACTION = 1e-3
 SPLAT_DEPTH_TOLERANCE = 1e-5
+SPLAT_RIM_FRACTION_OF_RADIUS = 0.01
+SPLAT_WITHIN_TOLERANCE_FRACTION = 0.99
 
 
-def compare_depth(ours: np.ndarray, peer: np.ndarray) -> dict:
-    """Node-by-node agreement of two depth maps (+inf = empty)."""
+def compare_depth(ours: np.ndarray, peer: np.ndarray, radius_z: float = 0.0) -> dict:
+    """Node-by-node agreement of two depth maps (+inf = empty); ``radius_z`` the particles' depth
+    radius (m), which bounds the rim differences."""
     ours = np.asarray(ours, np.float64)
     peer = np.asarray(peer, np.float64)
     cov_o, cov_p = np.isfinite(ours), np.isfinite(peer)
@@ -287,11 +300,14 @@ def compare_depth(ours: np.ndarray, peer: np.ndarray) -> dict:
     diff = np.abs(ours[both] - peer[both])
     mismatch = int((cov_o != cov_p).sum())
     max_diff = float(diff.max()) if diff.size else 0.0
+    within = float((diff <= SPLAT_DEPTH_TOLERANCE).mean()) if diff.size else 1.0
+    bound = SPLAT_DEPTH_TOLERANCE + SPLAT_RIM_FRACTION_OF_RADIUS * float(radius_z)
     return {"nodes": int(ours.size), "covered_ours": int(cov_o.sum()), "covered_peer": int(cov_p.sum()),
             "coverage_mismatch": mismatch,
             "exactly_equal_fraction": float((ours[both] == peer[both]).mean()) if both.any() else 1.0,
-            "max_abs_difference": max_diff,
-            "same_answer": mismatch <= SPLAT_MISMATCH_FRACTION * ours.size and max_diff <= SPLAT_DEPTH_TOLERANCE}
+            "max_abs_difference": max_diff, "within_1e-5_fraction": within, "max_allowed": bound,
+            "same_answer": (mismatch <= SPLAT_MISMATCH_FRACTION * ours.size and max_diff <= bound
+                            and within >= SPLAT_WITHIN_TOLERANCE_FRACTION)}
 
 
 def splat_peer(device, ours: dict, warmup: int = 1, repeat: int = 3) -> list[dict]:
@@ -316,7 +332,7 @@ def splat_peer(device, ours: dict, warmup: int = 1, repeat: int = 3) -> list[dic
                                  m.nx, m.ny, out=out)
 
     sync = torch.cuda.synchronize if device.is_cuda else None
-    check = compare_depth(depth_ours, run().cpu().numpy())
+    check = compare_depth(depth_ours, run().cpu().numpy(), m.radius_z)
     timing = _host_measure(run, warmup, repeat, sync=sync)
     record = {"peer": f"torch scatter_reduce(amin) splat (float32, torch {torch.__version__})",
               "device": "cuda" if device.is_cuda else "cpu", **timing, "check": check}

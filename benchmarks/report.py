@@ -40,12 +40,20 @@ def _check_text(check: dict | None) -> str:
 
 def _check_numbers(check: dict) -> str:
     if "relative_difference" in check:
+        met = ""
+        if "ours_meets_tolerance" in check:
+            met = (f"; tolerance met (within 2x): ours {'yes' if check['ours_meets_tolerance'] else 'no'}, "
+                   f"peer {'yes' if check['peer_meets_tolerance'] else 'no'}")
         return (f"rel. diff {fmt(check['relative_difference'], 2)}; rel. residual ours "
                 f"{fmt(check['ours_relative_residual'], 2)}, peer {fmt(check['peer_relative_residual'], 2)} "
-                f"(tol {fmt(check['tolerance'], 2)})")
+                f"(tol {fmt(check['tolerance'], 2)}){met}")
     if "coverage_mismatch" in check:
+        within = ""
+        if "within_1e-5_fraction" in check:
+            within = (f" (allowed {fmt(check['max_allowed'], 2)}); within 1e-5: "
+                      f"{100 * check['within_1e-5_fraction']:.2f}%")
         return (f"coverage mismatch {check['coverage_mismatch']}/{check['nodes']} nodes; max abs depth diff "
-                f"{fmt(check['max_abs_difference'], 2)}; exactly equal {100 * check['exactly_equal_fraction']:.1f}%")
+                f"{fmt(check['max_abs_difference'], 2)}{within}; exactly equal {100 * check['exactly_equal_fraction']:.1f}%")
     return json.dumps({k: v for k, v in check.items() if k != "same_answer"})
 
 

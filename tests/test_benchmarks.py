@@ -164,3 +164,19 @@ def test_floor_byte_model_and_ratio():
     assert "note" in floor.floor("denoise_small", {"median_ms": 1.0}, 10.0)
     bw = floor.measure_bandwidth("cpu", nbytes=1 << 20, repeat=3)
     assert bw["GB_s"] > 0 and bw["bytes_moved"] == 2 * (1 << 20)
+
+
+def test_depth_comparison_allows_rim_rounding_only():
+    rng = np.random.default_rng(0)
+    ours = rng.uniform(2.0, 3.0, size=(30, 40))
+    ours[:5] = np.inf
+    peer = ours.copy()
+    peer[10, :8] += 5e-5  # a few rim nodes: within 1e-5 + 1% of radius_z = 1.1e-4
+    check = peers.compare_depth(ours, peer, radius_z=0.01)
+    assert check["same_answer"] and check["coverage_mismatch"] == 0 and check["max_abs_difference"] > 1e-5
+    assert not peers.compare_depth(ours, peer, radius_z=0.0)["same_answer"]  # no rim allowance
+    peer[10:20] += 5e-5  # a tenth of the nodes off: not rounding
+    assert not peers.compare_depth(ours, peer, radius_z=0.01)["same_answer"]
+    peer = ours.copy()
+    peer[10, 3] = np.inf  # one node covered by one map only
+    assert peers.compare_depth(ours, peer, radius_z=0.01)["coverage_mismatch"] == 1

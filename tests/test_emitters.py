@@ -210,9 +210,9 @@ def test_emission_and_push_out_capture_in_a_cuda_graph(device):
         wp.launch(advance_clock, dim=1, inputs=[dt], outputs=[sim_time], device=device)
 
     step()
-    with wp.ScopedCapture(device) as capture:
+    with wp.ScopedCapture(device) as capture:  # recording runs nothing: one step so far
         step()
-    for _ in range(38):
+    for _ in range(39):  # 40 steps in all
         wp.capture_launch(capture.graph)
     rate = 3.0e-2 * 8 / GRID.dx**3
     assert int(water.particle_count.numpy()[0]) == math.floor(rate * dt * 40 + 1e-6)
