@@ -193,13 +193,14 @@ def advance_clock(dt: float, sim_time: wp.array[float]):
     sim_time[0] = sim_time[0] + dt
 
 
-def test_emission_and_push_out_capture_in_a_cuda_graph(device):
-    if not wp.get_device(device).is_cuda:
-        pytest.skip("CUDA graphs exist on CUDA devices only")
+def _emission_push_out_run(device, graph: bool):
+    """40 steps of a nozzle emitting inside a rotating paddle, pushed out each step: eagerly, or
+    one eager step, one captured (recording runs nothing) and 39 graph replays."""
     solids = SolidSet([NS(name="paddle", shape="box", center=(0.5, 0.3, 0.5), size=(0.3, 0.1, 0.3),
                           motion=NS(type="rotate", axis=(0.0, 1.0, 0.0), pivot=(0.5, 0.3, 0.5), angular_velocity=2.0))],
                       GRID, device)
-    em = EmitterSet([nozzle(rate=3.0e-2, velocity=(0.0, -5.0, 0.0))], GRID, 8, seed=1, device=device)
+    em = EmitterSet([nozzle(center=(0.5, 0.32, 0.5), rate=3.0e-2, velocity=(0.0, -0.5, 0.0))], GRID, 8, seed=1,
+                    device=device)
     water = make_water(20000, device)
     sim_time = wp.zeros(1, dtype=float, device=device)
     dt = 0.004
@@ -209,18 +210,43 @@ def test_emission_and_push_out_capture_in_a_cuda_graph(device):
         solids.push_out(sim_time, water.particle_x, water.particle_v, water.particle_count)
         wp.launch(advance_clock, dim=1, inputs=[dt], outputs=[sim_time], device=device)
 
-    step()
-    with wp.ScopedCapture(device) as capture:  # recording runs nothing: one step so far
+    if graph:
         step()
-    for _ in range(39):  # 40 steps in all
-        wp.capture_launch(capture.graph)
+        with wp.ScopedCapture(device) as capture:
+            step()
+        for _ in range(39):
+            wp.capture_launch(capture.graph)
+    else:
+        for _ in range(40):
+            step()
+    return solids, water, dt
+
+
+def test_emission_and_push_out_capture_in_a_cuda_graph(device):
+    if not wp.get_device(device).is_cuda:
+        pytest.skip("CUDA graphs exist on CUDA devices only")
+    solids, water, dt = _emission_push_out_run(device, graph=True)
     rate = 3.0e-2 * 8 / GRID.dx**3
     assert int(water.particle_count.numpy()[0]) == math.floor(rate * dt * 40 + 1e-6)
-    x, _, ids, _ = live(water)
+    x, v, ids, _ = live(water)
     assert len(np.unique(ids)) == len(ids)
-    # The stream has reached the paddle and was kept out of it at the last push-out's time.
-    assert x[:, 1].min() < 0.4
-    assert np.all(solids.query(x, 39 * dt)[0] >= 0.0)
+    # The nozzle sits inside the paddle: every particle was pushed out, onto the paddle's faces.
+    sd = solids.query(x, 39 * dt)[0]
+    assert np.all(sd >= 0.0) and np.all(sd < 0.5 * GRID.dx)
+    # The replayed graph does what the same steps do eagerly.
+    _, eager, _ = _emission_push_out_run(device, graph=False)
+    xe, ve, ide, _ = live(eager)
+    np.testing.assert_array_equal(ids, ide)
+    np.testing.assert_allclose(x, xe, atol=1e-6)
+    np.testing.assert_allclose(v, ve, atol=1e-5)
+
+
+def test_emission_inside_a_solid_is_pushed_out(device):
+    solids, water, dt = _emission_push_out_run(device, graph=False)
+    x, _, _, _ = live(water)
+    assert len(x) == math.floor(3.0e-2 * 8 / GRID.dx**3 * dt * 40 + 1e-6)
+    sd = solids.query(x, 39 * dt)[0]
+    assert np.all(sd >= 0.0) and np.all(sd < 0.5 * GRID.dx)
 
 
 def test_scene_file_models(device):
