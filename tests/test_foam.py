@@ -513,3 +513,28 @@ def test_emit_and_advance_replay_from_a_cuda_graph(device):
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
     assert direct.frame_stats() == captured.frame_stats()
+
+
+def test_live_count_launches_match_capacity_launches(device):
+    """On the CPU the foam kernels launch over the live particles and triangles; launching over
+    the whole capacities (what CUDA does, for graphs) gives the same foam, bit for bit."""
+    cam = make_camera()
+    fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.5)
+    tris = right_triangles(60, 0.01)
+    systems = []
+    for full in (False, True):
+        s = FoamSystem(foam_config(max_particles=3000), GRID, cam, seed=4, device=device)
+        if full:
+            s._launch_size = lambda count, capacity: capacity
+        set_triangles(s, tris, device)
+        systems.append(s)
+    for frame in range(6):
+        for s in systems:
+            if frame < 3:
+                s.emit_on_triangles(fields, frame)
+            s.advance(0.1, fields, None, None)
+        a, b = (s.host_arrays() for s in systems)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+        assert systems[0].frame_stats() == systems[1].frame_stats()
+    assert systems[0].frame_stats()["foam_expired_total"] > 0  # compaction ran with particles dying

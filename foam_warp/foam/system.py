@@ -4,8 +4,11 @@
 squares over C*, 3D triangles (Eq 9-10), Weber-number emission (kernels/foam_emit.py gives the
 formula). ``advance`` moves the foam with the water's grid velocity as spray, surface foam or
 bubbles, pushes it out of solids, ages, expires and compacts it (kernels/foam_advect.py). Both
-run on the device with fixed launch sizes and no host readback, so on CUDA they can be captured
-in a graph; ``frame_stats`` and ``host_arrays`` are the once-per-frame readbacks.
+run on the device with no host readback and, on CUDA, fixed launch sizes (the capacities), so
+they can be captured in a graph; ``frame_stats`` and ``host_arrays`` are the once-per-frame
+readbacks. On the CPU, where a launch is a serial loop over every slot and reading a device
+counter costs nothing, the kernels launch over the live particles and triangles instead
+(``_launch_size``), which gives the same results.
 """
 from __future__ import annotations
 
@@ -21,6 +24,11 @@ BUBBLE_RISE = 0.25
 """Buoyant rise speed of a bubble relative to the liquid, m/s (millimetre air bubbles in water)."""
 BUBBLE_DRAG = 5.0
 """Rate at which a bubble's velocity relaxes to the liquid's plus its rise, 1/s."""
+
+
+def _head(a, n: int):
+    """The first ``n`` entries of ``a`` along its first axis, as a view (``a`` itself if whole)."""
+    return a if n == a.shape[0] else a[:n]
 
 
 class FoamSystem:
@@ -94,12 +102,21 @@ class FoamSystem:
             candidate, float(self.camera.spacing), t.cell_tris, t.cell_offset, t.tri_xy, t.tri_count
         )
 
+    def _launch_size(self, count, capacity: int) -> int:
+        """Threads for a kernel over the ``count[0]`` live items of ``capacity`` slots: the capacity
+        on CUDA (fixed sizes keep the step capturable), the live count on the CPU (at least 1, so
+        the kernels that reset per-call counters still run)."""
+        if self.device.is_cuda or capacity == 0:
+            return capacity
+        return max(1, min(int(count.numpy()[0]), capacity))
+
     def lift(self, depth_f, mask) -> None:
         """Screen triangles to world space with their Z* depths (Eq 9-10)."""
         t = self.triangles
+        n = self._launch_size(t.tri_count, t.tri_xy.shape[0])
         foam_emit.lift_triangles(
-            t.tri_xy, t.tri_count, depth_f, mask, float(self.camera.spacing), self.camera.Q_wp,
-            float(self.camera.width), float(self.camera.height), t.tri_world,
+            _head(t.tri_xy, n), t.tri_count, depth_f, mask, float(self.camera.spacing), self.camera.Q_wp,
+            float(self.camera.width), float(self.camera.height), _head(t.tri_world, n),
         )
 
     def emit_on_triangles(self, fields, frame: int) -> None:
@@ -107,12 +124,14 @@ class FoamSystem:
         t = self.triangles
         f = self.foam
         g = self.grid
+        n = self._launch_size(t.tri_count, t.tri_world.shape[0])
+        tri_world, tri_emit, tri_offset = _head(t.tri_world, n), _head(t.tri_emit, n), _head(t.tri_offset, n)
         foam_emit.weber_counts(
-            t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx,
-            self.weber_scale, self.max_per_triangle, self.seed, frame, t.tri_emit,
+            tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx,
+            self.weber_scale, self.max_per_triangle, self.seed, frame, tri_emit,
         )
         foam_emit.write_foam(
-            t.tri_world, t.tri_emit, t.tri_offset, fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
+            tri_world, tri_emit, tri_offset, fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
             g.lower, g.dx, self.lifetime, self.seed, frame,
             f.foam_x, f.foam_v, f.foam_age, f.foam_lifetime, f.foam_kind, f.foam_id, f.foam_count, f.next_id,
             self.emission_stats,
@@ -125,24 +144,29 @@ class FoamSystem:
             return
         f = self.foam
         g = self.grid
+        n = self._launch_size(f.foam_count, f.foam_x.shape[0])
+        x, v = _head(f.foam_x, n), _head(f.foam_v, n)
         foam_advect.advect_foam(
-            f.foam_x, f.foam_v, f.foam_age, f.foam_lifetime, f.foam_kind, f.foam_count,
+            x, v, _head(f.foam_age, n), _head(f.foam_lifetime, n), _head(f.foam_kind, n), f.foam_count,
             fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
             g.lower, g.upper, g.dx, self.gravity, self.air_drag, self.bubble_rise, self.bubble_drag, float(dt),
-            self._alive,
+            _head(self._alive, n),
         )
         if solids is not None:
-            solids.push_out(sim_time, f.foam_x, f.foam_v, f.foam_count)
+            solids.push_out(sim_time, x, v, f.foam_count)
         foam_advect.compact_foam(
-            self._alive, self._slot, f.particle_arrays(), self._scratch, f.foam_count, self.expired_total
+            _head(self._alive, n), _head(self._slot, n), tuple(_head(a, n) for a in f.particle_arrays()),
+            tuple(_head(a, n) for a in self._scratch), f.foam_count, self.expired_total,
         )
 
     def frame_stats(self) -> dict:
         """Foam counters of the frame (see ``foam_advect.STATS_KEYS``). Synchronisation point:
         one host readback."""
         f = self.foam
+        n = self._launch_size(f.foam_count, f.foam_kind.shape[0])
         foam_advect.gather_stats(
-            f.foam_count, f.foam_kind, self.triangles.tri_count, self.emission_stats, self.expired_total, self._stats
+            f.foam_count, _head(f.foam_kind, n), self.triangles.tri_count, self.emission_stats, self.expired_total,
+            self._stats,
         )
         values = self._stats.numpy()
         return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, values)}
