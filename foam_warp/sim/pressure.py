@@ -42,6 +42,13 @@ class MultigridLevel:
     level_res: wp.array
 
 
+# Multigrid defaults: red-black Gauss-Seidel sweeps per level and direction, sweeps each way on the
+# coarsest level, and the largest cells-per-axis count at which coarsening stops.
+MG_SMOOTH_SWEEPS = 2
+MG_COARSE_SWEEPS = 2
+MG_COARSEST_SIZE = 4
+
+
 def coarse_shape(shape):
     """Cells per axis of the next coarser level: ceil(n / 2)."""
     return tuple((n + 1) // 2 for n in shape)
@@ -140,7 +147,8 @@ class PressureSolver:
 
     stats_capacity = 1024
 
-    def __init__(self, grid, config, device, smooth_sweeps: int = 2, coarse_sweeps: int = 2):
+    def __init__(self, grid, config, device, smooth_sweeps: int | None = None, coarse_sweeps: int | None = None,
+                 coarsest_size: int | None = None):
         self.device = wp.get_device(device)
         self.shape = tuple(int(n) for n in grid.shape)
         self.preconditioner = str(config.preconditioner)
@@ -169,8 +177,11 @@ class PressureSolver:
         self._batch_offsets = None if d.is_cuda else wp.array([0, n], dtype=int, device=d)
         self.operator = LinearOperator((n, n), wp.float32, d, self._matvec, batch_offsets=self._batch_offsets)
         if self.preconditioner == "mg":
-            self.multigrid = MultigridPreconditioner(self.shape, self.level_type, self.level_diag, d,
-                                                     smooth_sweeps=smooth_sweeps, coarse_sweeps=coarse_sweeps)
+            self.multigrid = MultigridPreconditioner(
+                self.shape, self.level_type, self.level_diag, d,
+                smooth_sweeps=MG_SMOOTH_SWEEPS if smooth_sweeps is None else smooth_sweeps,
+                coarse_sweeps=MG_COARSE_SWEEPS if coarse_sweeps is None else coarse_sweeps,
+                coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size)
             M = self.multigrid.operator
         else:
             self.multigrid = None
