@@ -180,3 +180,12 @@ def test_depth_comparison_allows_rim_rounding_only():
     peer = ours.copy()
     peer[10, 3] = np.inf  # one node covered by one map only
     assert peers.compare_depth(ours, peer, radius_z=0.01)["coverage_mismatch"] == 1
+
+
+def test_mg_sweep_rows(tmp_path):
+    from benchmarks import mg_sweep
+
+    rows = mg_sweep.sweep("cpu", [12], configs=[(2, 2, 4), (1, 4, 8)], repeat=1, log=lambda *_: None)
+    assert [(r["smooth"], r["coarsest"]) for r in rows] == [(2, 4), (1, 8)]
+    assert all(r["converged"] and r["iterations"] > 0 and r["median_ms"] > 0 for r in rows)
+    assert len(rows[0]["levels"]) > len(rows[1]["levels"])  # a larger coarsest size stops coarsening sooner

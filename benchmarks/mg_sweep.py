@@ -1,0 +1,103 @@
+"""Multigrid parameter sweep and per-kernel breakdown of one pressure solve.
+
+    python -m benchmarks.mg_sweep --device cuda --res 150 64 256 --out results/mg_sweep.json
+
+For every (smooth sweeps, coarse sweeps, coarsest size) in ``CONFIGS`` and every grid size, times
+one projection of the res^3 dam break (``pressure_cases.bench_pressure``, preconditioner mg) and
+records its CG iterations. On CUDA it then breaks one solve of the default configuration at the
+first size down by kernel (``wp.timing_begin``): the solve runs eagerly for that, one launch at a
+time with the residual checked on the host, so the sum is above the graph-launched time and
+shows where the time goes rather than what it totals.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import warp as wp
+
+from .pressure_cases import bench_pressure, dam_break_case
+
+# (smooth sweeps per level and direction, sweeps each way on the coarsest level, coarsest size)
+CONFIGS = [(2, 2, 4), (1, 2, 4), (3, 2, 4), (2, 4, 8), (2, 8, 8), (1, 4, 8), (2, 8, 16), (1, 8, 16), (2, 16, 16)]
+
+
+def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print) -> list[dict]:
+    rows = []
+    for res in sizes:
+        for smooth, coarse, coarsest in configs:
+            r = bench_pressure(device, res, "mg", warmup=2, repeat=repeat, smooth_sweeps=smooth,
+                               coarse_sweeps=coarse, coarsest_size=coarsest)
+            row = {"res": res, "smooth": smooth, "coarse": coarse, "coarsest": coarsest,
+                   "median_ms": r["median_ms"], "iterations": r.get("iterations"),
+                   "converged": r.get("converged"), "levels": r.get("levels")}
+            log(json.dumps(row))
+            rows.append(row)
+    return rows
+
+
+def kernel_breakdown(device, res: int) -> dict:
+    """Per-kernel GPU time and launch count of one eager mg projection of the res^3 dam break."""
+    import foam_warp.sim.pressure as P
+    from foam_warp.sim.grid import Grid
+
+    cg, supported = P.cg, P.wp.is_conditional_graph_supported
+    P.cg = lambda *a, **k: cg(*a, **{**k, "use_cuda_graph": False})
+    P.wp.is_conditional_graph_supported = lambda: False
+    try:
+        cell_type, fu, fv, fw = dam_break_case(res, seed=0)
+        grid = Grid((0.0, 0.0, 0.0), 1.0 / res, cell_type.shape)
+        solver = P.PressureSolver(grid, SimpleNamespace(preconditioner="mg", tolerance=1e-5, max_iterations=1000),
+                                  device)
+    finally:
+        P.cg, P.wp.is_conditional_graph_supported = cg, supported
+    ct = wp.array(cell_type, dtype=wp.int32, device=device)
+    src = [wp.array(f, dtype=float, device=device) for f in (fu, fv, fw)]
+    faces = [wp.empty_like(f) for f in src]
+
+    def run():
+        for dst, s in zip(faces, src):
+            wp.copy(dst, s)
+        solver.project(ct, *faces)
+
+    run()
+    wp.synchronize_device(device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    run()
+    results = wp.timing_end()
+    agg = collections.defaultdict(lambda: [0, 0.0])
+    for r in results:
+        agg[r.name][0] += 1
+        agg[r.name][1] += r.elapsed
+    kernels = sorted(({"name": k, "ms": v[1], "count": v[0]} for k, v in agg.items()), key=lambda d: -d["ms"])
+    return {"res": res, "total_ms": sum(k["ms"] for k in kernels), "launches": sum(k["count"] for k in kernels),
+            "solve": solver.read_stats()[-1], "kernels": kernels}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.mg_sweep", description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--res", type=int, nargs="+", default=[150, 64, 256])
+    p.add_argument("--repeat", type=int, default=10)
+    p.add_argument("--out", default="mg_sweep.json")
+    args = p.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    if args.device.startswith("cuda") and not wp.is_cuda_available():
+        p.error("--device cuda: Warp finds no CUDA device here")
+    device = wp.get_device(args.device)
+    out = {"device": device.name, "sweep": sweep(device, args.res, repeat=args.repeat)}
+    if device.is_cuda:
+        out["breakdown"] = kernel_breakdown(device, args.res[0])
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
