@@ -8,11 +8,16 @@ trilinear prolongation P and restriction R = P^T / 2 (the full-weighting stencil
 1/8 per axis times the (2h / h)^2 = 4 of the coarse operator's scaling), and red-black
 Gauss-Seidel smoothing. Vectors are flat per level, ``(i * ny + j) * nz + k``, with the byte
 ``diag`` of ``pressure.py`` marking the active cells; every kernel writes 0 at inactive cells.
+
+That invariant lets the smoother and the residual sum the neighbours' values without reading the
+neighbours' ``diag`` (``zeroed_neighbour_sum``): an inactive neighbour (AIR, p = 0, or SOLID,
+left out of the operator) holds exactly 0 there. The sums match ``pressure.neighbour_sum`` bit for
+bit; they only skip its six byte loads and branches, the Gauss-Seidel kernel being most of a solve.
 """
 import warp as wp
 
 from .common import AIR, FLUID, SOLID
-from .pressure import active_value, flat_index, laplacian_at, neighbour_sum
+from .pressure import active_value, flat_index
 
 
 @wp.kernel
@@ -50,6 +55,28 @@ def coarsen_cell_type(fine_shape, fine_type, coarse_shape, coarse_type):
               device=coarse_type.device)
 
 
+@wp.func
+def zeroed_neighbour_sum(x: wp.array[float], c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """Sum of x over the in-domain 6-neighbours of flat cell c = (i, j, k), for an x that is 0 at
+    every inactive cell (the multigrid vectors): equals ``neighbour_sum``."""
+    sj = nz
+    si = ny * nz
+    s = 0.0
+    if i > 0:
+        s += x[c - si]
+    if i < nx - 1:
+        s += x[c + si]
+    if j > 0:
+        s += x[c - sj]
+    if j < ny - 1:
+        s += x[c + sj]
+    if k > 0:
+        s += x[c - 1]
+    if k < nz - 1:
+        s += x[c + 1]
+    return s
+
+
 @wp.kernel
 def red_black_gauss_seidel_kernel(
     nx: int,
@@ -71,7 +98,7 @@ def red_black_gauss_seidel_kernel(
     if d != 0:
         s = rhs[c]
         if first == 0:
-            s += neighbour_sum(x, diag, i, j, k, nx, ny, nz)
+            s += zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)
         v = s / float(d)
     x[c] = v
 
@@ -94,9 +121,10 @@ def residual_kernel(
 ):
     i, j, k = wp.tid()
     c = flat_index(i, j, k, ny, nz)
+    d = int(diag[c])
     r = 0.0
-    if diag[c] != wp.uint8(0):
-        r = rhs[c] - laplacian_at(x, diag, i, j, k, nx, ny, nz)
+    if d != 0:
+        r = rhs[c] - (float(d) * x[c] - zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz))
     res[c] = r
 
 

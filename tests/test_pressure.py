@@ -250,3 +250,32 @@ def test_projection_captures_into_a_graph(device):
     np.testing.assert_allclose(p_graph, reference.pressure.numpy(), rtol=1e-5, atol=1e-6)
     (s,) = solver.read_stats()
     assert s["converged"] and s["iterations"] > 0
+
+
+def test_smoother_and_residual_match_the_dense_operator(device):
+    """One red-black half-sweep and the residual on a level with AIR, SOLID and FLUID cells, x zero
+    at the inactive cells (as the V-cycle keeps it), against the dense A of the definition."""
+    rng = np.random.default_rng(5)
+    shape = (5, 6, 7)
+    ct = rng.choice([AIR, SOLID, FLUID, FLUID, FLUID], size=shape).astype(np.int32)
+    A, active = reference_system(ct)
+    level_type = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    diag = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    pk.cell_type_to_level(wp.array(ct, dtype=wp.int32, device=device), level_type)
+    pk.level_diag(shape, level_type, diag)
+    np.testing.assert_array_equal(diag.numpy(), np.diag(A).astype(np.uint8))
+    rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    res = wp.zeros(ct.size, dtype=float, device=device)
+    mgk.residual(shape, diag, wp.array(rhs, device=device), wp.array(x0, device=device), res)
+    np.testing.assert_allclose(res.numpy(), np.where(active, rhs - A @ x0, 0.0), atol=1e-5)
+    x = wp.array(x0, device=device)
+    mgk.red_black_gauss_seidel(shape, 1, False, diag, wp.array(rhs, device=device), x)
+    i, j, k = np.unravel_index(np.arange(ct.size), shape)
+    black = (i + j + k) % 2 == 1
+    d = np.diag(A)
+    want = x0.astype(np.float64).copy()
+    off = A - np.diag(d)
+    upd = np.where(d > 0, (rhs - off @ x0) / np.where(d > 0, d, 1.0), 0.0)
+    want[black] = upd[black]
+    np.testing.assert_allclose(x.numpy(), want, atol=1e-5)
