@@ -16,11 +16,10 @@ import collections
 import json
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import warp as wp
 
-from .pressure_cases import bench_pressure, dam_break_case
+from .pressure_cases import bench_pressure, projection_case
 
 # (smooth sweeps per level and direction, sweeps each way on the coarsest level, coarsest size)
 CONFIGS = [(2, 2, 4), (1, 2, 4), (3, 2, 4), (2, 4, 8), (2, 8, 8), (1, 4, 8), (2, 8, 16), (1, 8, 16), (2, 16, 16)]
@@ -43,26 +42,14 @@ def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print) -> list[d
 def kernel_breakdown(device, res: int) -> dict:
     """Per-kernel GPU time and launch count of one eager mg projection of the res^3 dam break."""
     import foam_warp.sim.pressure as P
-    from foam_warp.sim.grid import Grid
 
     cg, supported = P.cg, P.wp.is_conditional_graph_supported
     P.cg = lambda *a, **k: cg(*a, **{**k, "use_cuda_graph": False})
     P.wp.is_conditional_graph_supported = lambda: False
     try:
-        cell_type, fu, fv, fw = dam_break_case(res, seed=0)
-        grid = Grid((0.0, 0.0, 0.0), 1.0 / res, cell_type.shape)
-        solver = P.PressureSolver(grid, SimpleNamespace(preconditioner="mg", tolerance=1e-5, max_iterations=1000),
-                                  device)
+        solver, _, _, _, run = projection_case(device, res, "mg")
     finally:
         P.cg, P.wp.is_conditional_graph_supported = cg, supported
-    ct = wp.array(cell_type, dtype=wp.int32, device=device)
-    src = [wp.array(f, dtype=float, device=device) for f in (fu, fv, fw)]
-    faces = [wp.empty_like(f) for f in src]
-
-    def run():
-        for dst, s in zip(faces, src):
-            wp.copy(dst, s)
-        solver.project(ct, *faces)
 
     run()
     wp.synchronize_device(device)

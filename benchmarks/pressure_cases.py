@@ -104,20 +104,14 @@ def assemble_scipy(cell_type, face_u=None, face_v=None, face_w=None):
     return A, b, cells
 
 
-def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-5, max_iterations: int = 1000,
-                   warmup: int = 2, repeat: int = 10, seed: int = 0, **solver_options) -> dict:
-    """Times one projection of the res^3 dam break (``dam_break_case``) with ``PressureSolver``.
-
-    ``solver_options`` go to ``PressureSolver`` (multigrid ``smooth_sweeps``, ``coarse_sweeps``).
-    Each timed call restores the faces (three device copies) and projects. Returns
-    median/min/max ms, the iterations, relative residual and convergence of the solve, the
-    max |div u| left on FLUID cells relative to before, sizes, multigrid levels and the device.
-    """
-    from foam_warp.kernels import pressure as pk
+def projection_case(device, res: int, preconditioner: str, tolerance: float = 1e-5, max_iterations: int = 1000,
+                    seed: int = 0, **solver_options):
+    """The res^3 dam break (``dam_break_case``) on ``device`` with a ``PressureSolver``:
+    ``(solver, cell_type, source faces, work faces, run)``; ``run()`` restores the work faces
+    from the source (three device copies) and projects them."""
     from foam_warp.sim.grid import Grid
     from foam_warp.sim.pressure import PressureSolver
 
-    device = wp.get_device(device)
     cell_type, fu, fv, fw = dam_break_case(res, seed=seed)
     grid = Grid((0.0, 0.0, 0.0), 1.0 / res, cell_type.shape)
     config = SimpleNamespace(preconditioner=preconditioner, tolerance=tolerance, max_iterations=max_iterations)
@@ -131,6 +125,25 @@ def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-
             wp.copy(dst, s)
         solver.project(ct, *faces)
 
+    return solver, ct, src, faces, run
+
+
+def bench_pressure(device, res: int, preconditioner: str, tolerance: float = 1e-5, max_iterations: int = 1000,
+                   warmup: int = 2, repeat: int = 10, seed: int = 0, **solver_options) -> dict:
+    """Times one projection of the res^3 dam break (``dam_break_case``) with ``PressureSolver``.
+
+    ``solver_options`` go to ``PressureSolver`` (multigrid ``smooth_sweeps``, ``coarse_sweeps``,
+    ``coarsest_size``).
+    Each timed call restores the faces (three device copies) and projects. Returns
+    median/min/max ms, the iterations, relative residual and convergence of the solve, the
+    max |div u| left on FLUID cells relative to before, sizes, multigrid levels and the device.
+    """
+    from foam_warp.kernels import pressure as pk
+
+    device = wp.get_device(device)
+    solver, ct, src, faces, run = projection_case(device, res, preconditioner, tolerance, max_iterations, seed,
+                                                  **solver_options)
+    cell_type = ct.numpy()
     div = wp.zeros(cell_type.shape, dtype=float, device=device)
     pk.divergence(ct, *src, div)
     div0 = float(np.abs(div.numpy()).max())

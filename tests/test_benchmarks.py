@@ -189,3 +189,5 @@ def test_mg_sweep_rows(tmp_path):
     assert [(r["smooth"], r["coarsest"]) for r in rows] == [(2, 4), (1, 8)]
     assert all(r["converged"] and r["iterations"] > 0 and r["median_ms"] > 0 for r in rows)
     assert len(rows[0]["levels"]) > len(rows[1]["levels"])  # a larger coarsest size stops coarsening sooner
+    b = mg_sweep.kernel_breakdown(wp.get_device("cpu"), 8)  # the eager, host-checked solve (timings on CUDA only)
+    assert b["solve"]["converged"] and b["solve"]["iterations"] > 0
