@@ -41,16 +41,7 @@ def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print) -> list[d
 
 def kernel_breakdown(device, res: int) -> dict:
     """Per-kernel GPU time and launch count of one eager mg projection of the res^3 dam break."""
-    import foam_warp.sim.pressure as P
-
-    cg, supported = P.cg, P.wp.is_conditional_graph_supported
-    P.cg = lambda *a, **k: cg(*a, **{**k, "use_cuda_graph": False})
-    P.wp.is_conditional_graph_supported = lambda: False
-    try:
-        solver, _, _, _, run = projection_case(device, res, "mg")
-    finally:
-        P.cg, P.wp.is_conditional_graph_supported = cg, supported
-
+    solver, _, _, _, run = projection_case(device, res, "mg", use_graphs=False)
     run()
     wp.synchronize_device(device)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)

@@ -12,6 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+from foam_warp.io.atomic import atomic_write_text
+
 
 def fmt(v, digits: int = 3) -> str:
     """A time or ratio with about ``digits`` significant digits; '' for None."""
@@ -295,9 +297,7 @@ def write_report(r: dict, md_path, plots: bool = True) -> Path:
                 figs.append(f"![time against {axis}]({p.name})")
         if figs:
             lines += ["## Sweeps", ""] + [f + "\n" for f in figs]
-    tmp = md_path.with_name(md_path.name + ".tmp")
-    tmp.write_text("\n".join(lines))
-    tmp.replace(md_path)
+    atomic_write_text(md_path, "\n".join(lines))
     return md_path
 
 

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from foam_warp.io.atomic import atomic_write_json
+
 SCHEMA = 1
 
 
@@ -49,10 +51,8 @@ def json_safe(value):
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Writes ``data`` to ``path`` through a temporary name and a rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(json_safe(data), indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    """Writes ``data`` to ``path`` atomically (``foam_warp.io.atomic``), non-finite numbers as strings."""
+    atomic_write_json(path, json_safe(data), indent=1)
 
 
 def _version(module: str) -> str | None:

@@ -1,7 +1,7 @@
 """Map-pair shards on disk and the patch dataset the denoiser trains on.
 
-A data folder holds ``shard-XXXXX.npz`` files (one per generation job, compressed) with float32
-arrays ``raw_D, raw_Z, M, tgt_D, tgt_Z`` of shape (n, H, W) (Z is +inf where M = 0) and ``meta``
+A data folder holds ``shard-NNNNN.npz`` files (one per generation job, NNNNN its index; compressed)
+with float32 arrays ``raw_D, raw_Z, M, tgt_D, tgt_Z`` of shape (n, H, W) (Z is +inf where M = 0) and ``meta``
 (a JSON string: scene, seed, camera, dt, ...), plus ``manifest.json`` merging the metas. Readers
 do not depend on the manifest: they scan the shard files, so a shard written after the last
 manifest update is still used.

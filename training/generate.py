@@ -10,8 +10,8 @@ by the job; s = 0 keeps the scene's camera). Job j belongs to shard I of N when 
 scheduler can spread the work: one process (or machine, or GPU via CUDA_VISIBLE_DEVICES) per I.
 
 Every output frame of a job contributes the raw maps D, Z, M and the adaptive-filtered targets
-(the filter of Eq 6, ``ScreenMaps.filter("adaptive")``). A job writes ``DIR/shard-XXXXX.npz``
-(XXXXX = j, see training.dataset) atomically; a rerun skips jobs whose file exists. At the end
+(the filter of Eq 6, ``ScreenMaps.filter("adaptive")``). A job writes ``DIR/shard-NNNNN.npz``
+(NNNNN = j, five digits) atomically; a rerun skips jobs whose file exists. At the end
 ``DIR/manifest.json`` is rebuilt from all shard files present. The runs use ``denoiser.kind =
 adaptive`` and ``foam.enabled = false`` (foam does not change the water or its maps); ``--set``
 options apply after those, then the seed and camera overrides of the job.

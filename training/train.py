@@ -36,6 +36,7 @@ from foam_warp.denoise.checkpoint import (check_architecture, config_from_checkp
                                           load_checkpoint, load_state, save_checkpoint)
 from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config,
                                      normalize_maps, residual_loss, residual_target)
+from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
 
@@ -157,16 +158,13 @@ def plot_history(history: list[dict], path: Path) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_output_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=1))
 
 
 def train(args: argparse.Namespace) -> dict:

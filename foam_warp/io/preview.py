@@ -9,12 +9,12 @@ rename).
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 
+from foam_warp.io.atomic import atomic_output_path
 from foam_warp.kernels import render
 
 WATER_COLOR = (0.8, 0.5, 0.3)
@@ -77,10 +77,5 @@ def write_preview(path, rgb: np.ndarray) -> None:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_output_path(path) as tmp:
         Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()

@@ -148,7 +148,7 @@ class PressureSolver:
     stats_capacity = 1024
 
     def __init__(self, grid, config, device, smooth_sweeps: int | None = None, coarse_sweeps: int | None = None,
-                 coarsest_size: int | None = None):
+                 coarsest_size: int | None = None, use_graphs: bool = True):
         self.device = wp.get_device(device)
         self.shape = tuple(int(n) for n in grid.shape)
         self.preconditioner = str(config.preconditioner)
@@ -188,10 +188,11 @@ class PressureSolver:
             M = LinearOperator((n, n), wp.float32, d, self._jacobi)
 
         # Device-side convergence checks (conditional graph nodes) keep the solve capturable on CUDA;
-        # without them, or on the CPU, CG checks the residual on the host every iteration.
-        self.device_loop = d.is_cuda and wp.is_conditional_graph_supported()
+        # without them, on the CPU, or with use_graphs=False (kernel-by-kernel profiling), CG checks
+        # the residual on the host every iteration.
+        self.device_loop = d.is_cuda and use_graphs and wp.is_conditional_graph_supported()
         self._cg = cg(self.operator, self._rhs, self._p, tol=self.tolerance, atol=0.0, maxiter=self.max_iterations,
-                      M=M, check_every=0 if self.device_loop else 1, use_cuda_graph=True, run=False)
+                      M=M, check_every=0 if self.device_loop else 1, use_cuda_graph=bool(use_graphs), run=False)
         if not self.device_loop:
             self._host_iter = wp.zeros(1, dtype=int, device=d)
             self._host_rsq = wp.zeros(1, dtype=float, device=d)
