@@ -74,19 +74,26 @@ def scan_shards(data_dir) -> list[Path]:
     return sorted(Path(data_dir).glob(SHARD_GLOB))
 
 
-def write_manifest(data_dir) -> dict:
-    """Merge the metas of every shard present into ``manifest.json`` (atomic); returns it."""
-    data_dir = Path(data_dir)
-    shards = [read_shard_meta(p) for p in scan_shards(data_dir)]
-    manifest = {
+def summarize_shards(shards: list[dict]) -> dict:
+    """The manifest of shard metas (``read_shard_meta``): the shards themselves, their scenes,
+    seeds, map shapes, grid resolutions (from ``domain.resolution`` overrides) and frame count."""
+    resolutions = {int(item.partition("=")[2]) for s in shards for item in s.get("overrides", [])
+                   if item.startswith("domain.resolution=")}
+    return {
         "format": MANIFEST_FORMAT,
         "shards": shards,
         "scenes": sorted({s.get("scene", "") for s in shards}),
         "seeds": sorted({s["seed"] for s in shards if "seed" in s}),
-        "shapes": sorted({tuple(s["shape"]) for s in shards}),
+        "shapes": [list(t) for t in sorted({tuple(s["shape"]) for s in shards})],
+        "resolutions": sorted(resolutions),
         "frames": sum(s["frames"] for s in shards),
     }
-    manifest["shapes"] = [list(s) for s in manifest["shapes"]]
+
+
+def write_manifest(data_dir) -> dict:
+    """Merge the metas of every shard present into ``manifest.json`` (atomic); returns it."""
+    data_dir = Path(data_dir)
+    manifest = summarize_shards([read_shard_meta(p) for p in scan_shards(data_dir)])
     atomic_write_text(data_dir / "manifest.json", json.dumps(manifest, indent=1))
     return manifest
 
