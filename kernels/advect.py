@@ -79,13 +79,3 @@ def max_speed(particle_v, particle_count, out) -> None:
         outputs=[out],
         device=particle_v.device,
     )
-
-
-@wp.kernel
-def advance_clock_kernel(dt: wp.array[float], sim_time: wp.array[float]):
-    sim_time[0] = sim_time[0] + dt[0]
-
-
-def advance_clock(dt, sim_time) -> None:
-    """``sim_time[0] += dt[0]``: the device clock, advanced inside the (captured) substep."""
-    wp.launch(advance_clock_kernel, dim=1, inputs=[dt], outputs=[sim_time], device=sim_time.device)

@@ -1,9 +1,9 @@
 """Continuous liquid emitters: box, sphere and nozzle sources with their own rigid motion.
 
 An emitter of liquid rate ``Q`` (m^3/s) adds ``Q * ppc / dx^3`` particles per second while
-``start <= t < stop``. Per step, the count ``floor(carry + rate * overlap)`` (``overlap`` the
+``start <= t < stop``. Per substep, the count ``floor(carry + rate * overlap)`` (``overlap`` the
 part of [t, t + dt] inside [start, stop]) is computed on the device from the device clock and
-the fraction left over is carried to the next step in float64, so the total emitted over any
+the device substep length, and the fraction left over is carried to the next step in float64, so the total emitted over any
 time span is exact to one particle and no host readback is needed (the step stays
 capturable in a CUDA graph). Particles are appended after the live ones (capacity-capped:
 the excess is dropped and counted), with ids from ``next_id``.
@@ -50,7 +50,7 @@ class EmitterParams:
 def emit_count_kernel(
     params: EmitterParams,
     sim_time: wp.array[float],
-    dt: float,
+    substep_dt: wp.array[float],
     capacity: int,
     max_per_emitter: int,
     carry: wp.array[wp.float64],
@@ -66,6 +66,7 @@ def emit_count_kernel(
     emit_total: wp.array[wp.int64],
 ):
     t0 = sim_time[0]
+    dt = substep_dt[0]
     t1 = t0 + dt
     c = particle_count[0]
     nid = next_id[0]
@@ -74,7 +75,7 @@ def emit_count_kernel(
         b = wp.min(t1, params.stop[e])
         n = int(0)
         if b > a:
-            # Inside the window the exact host dt is used, so sums over steps telescope.
+            # Inside the window the exact substep length is used, so sums over steps telescope.
             window = wp.float64(dt)
             if a > t0 or b < t1:
                 window = wp.float64(b - a)
@@ -163,7 +164,7 @@ def emit_write_kernel(
 def emit_particles(
     params: EmitterParams,
     sim_time,
-    dt: float,
+    substep_dt,
     seed: int,
     max_per_emitter: int,
     scratch,
@@ -175,16 +176,18 @@ def emit_particles(
     particle_affine,
     particle_id,
 ):
-    """Appends this step's particles of every emitter. ``scratch`` holds the per-emitter device
+    """Appends the particles every emitter emits in [sim_time[0], sim_time[0] + substep_dt[0]]
+    (both device arrays, so the call is graph-capturable). ``scratch`` holds the per-emitter device
     arrays (carry, emit_n, emit_base, emit_id, emit_t0, emit_t1) and the counters emit_step,
-    emit_dropped, emit_total; ``max_per_emitter`` bounds one emitter's count in this step."""
+    emit_dropped, emit_total; ``max_per_emitter`` bounds one emitter's count in one call (it sets
+    the write launch size, so it must hold for the longest substep)."""
     if params.count == 0:
         return
     device = particle_x.device
     wp.launch(
         emit_count_kernel,
         dim=1,
-        inputs=[params, sim_time, float(dt), particle_x.shape[0], int(max_per_emitter)],
+        inputs=[params, sim_time, substep_dt, particle_x.shape[0], int(max_per_emitter)],
         outputs=[
             scratch.carry, particle_count, next_id, scratch.emit_n, scratch.emit_base, scratch.emit_id,
             scratch.emit_t0, scratch.emit_t1, scratch.emit_step, scratch.emit_dropped, scratch.emit_total,

@@ -30,10 +30,11 @@ def make_water(capacity, device, count=0, next_id=0):
 def run(emitters, water, dt, steps, t0=0.0):
     """Steps the emitters with a device clock; returns the live count after each step."""
     sim_time = wp.array([t0], dtype=float, device=water.particle_x.device)
+    substep_dt = wp.array([dt], dtype=float, device=water.particle_x.device)
     counts = []
     for s in range(steps):
         sim_time.assign([t0 + s * dt])
-        emitters.emit(sim_time, dt, water)
+        emitters.emit(sim_time, substep_dt, dt, water)
         counts.append(int(water.particle_count.numpy()[0]))
     return counts
 
@@ -189,8 +190,8 @@ def test_rotating_emitter_turns_its_velocity(device):
 
 
 @wp.kernel
-def advance_clock(dt: float, sim_time: wp.array[float]):
-    sim_time[0] = sim_time[0] + dt
+def advance_clock(dt: wp.array[float], sim_time: wp.array[float]):
+    sim_time[0] = sim_time[0] + dt[0]
 
 
 def _emission_push_out_run(device, graph: bool):
@@ -204,11 +205,12 @@ def _emission_push_out_run(device, graph: bool):
     water = make_water(20000, device)
     sim_time = wp.zeros(1, dtype=float, device=device)
     dt = 0.004
+    substep_dt = wp.array([dt], dtype=float, device=device)
 
     def step():
-        em.emit(sim_time, dt, water)
+        em.emit(sim_time, substep_dt, dt, water)
         solids.push_out(sim_time, water.particle_x, water.particle_v, water.particle_count)
-        wp.launch(advance_clock, dim=1, inputs=[dt], outputs=[sim_time], device=device)
+        wp.launch(advance_clock, dim=1, inputs=[substep_dt], outputs=[sim_time], device=device)
 
     if graph:
         step()

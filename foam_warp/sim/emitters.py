@@ -102,11 +102,12 @@ class EmitterSet:
             return 0
         return int(math.ceil(float(self.rates.max()) * dt)) + 1
 
-    def emit(self, sim_time, dt: float, water) -> None:
-        """Appends the particles emitted during [sim_time[0], sim_time[0] + dt] to ``water``
-        (a WaterState: particle_x/v/dv/affine/id, particle_count, next_id)."""
+    def emit(self, sim_time, substep_dt, max_dt: float, water) -> None:
+        """Appends the particles emitted during [sim_time[0], sim_time[0] + substep_dt[0]] (device
+        arrays) to ``water`` (a WaterState: particle_x/v/dv/affine/id, particle_count, next_id);
+        ``max_dt`` (s, host) bounds ``substep_dt[0]`` and sizes the launch."""
         kemit.emit_particles(
-            self.params, sim_time, dt, self.seed, self.max_per_step(dt), self,
+            self.params, sim_time, substep_dt, self.seed, self.max_per_step(max_dt), self,
             water.particle_count, water.next_id,
             water.particle_x, water.particle_v, water.particle_dv, water.particle_affine, water.particle_id,
         )
@@ -117,10 +118,6 @@ class EmitterSet:
         for rate, start, stop in zip(self.rates, self.starts, self.stops):
             total += int(math.ceil(rate * _window(start, stop, 0.0, duration) * (1.0 + 1e-6))) + 2
         return total if self.count else 0
-
-    def read_stats(self) -> dict:
-        """Synchronisation point (host readback, once per frame): emitted and dropped totals."""
-        return {"emitted": int(self.emit_total.numpy()[0]), "dropped": int(self.emit_dropped.numpy()[0])}
 
 
 def _block_bounds(block):

@@ -261,9 +261,14 @@ class PressureSolver:
         count = int(self.stats_count.numpy()[0])
         missed = int(self.stats_missed.numpy()[0])
         kept = min(count, self.stats_capacity)
-        iters = self.stats_iterations.numpy()[:kept]
-        res = self.stats_residual.numpy()[:kept]
-        conv = self.stats_converged.numpy()[:kept]
+        return self.stats_from_host(count, missed, self.stats_iterations.numpy()[:kept],
+                                    self.stats_residual.numpy()[:kept], self.stats_converged.numpy()[:kept])
+
+    def stats_from_host(self, count: int, missed: int, iters, res, conv) -> list[dict]:
+        """``read_stats`` from values the caller read back itself (``stats_count``, ``stats_missed``
+        and the first ``min(count, stats_capacity)`` entries of the record arrays, e.g. in one
+        gathered copy): same result and warnings, and the device record is reset."""
+        kept = min(count, self.stats_capacity)
         self.stats_count.zero_()
         self.stats_missed.zero_()
         stats = [{"iterations": int(iters[s]), "residual": float(res[s]), "converged": bool(conv[s])}

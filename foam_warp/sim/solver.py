@@ -1,27 +1,32 @@
 """The FLIP water solver: steps 1-4 of the paper's Algorithm 1 (DESIGN.md section 1).
 
 One step of ``dt`` runs ``n`` equal substeps, ``n = ceil(dt * max_speed / (cfl * dx))`` clamped to
-[1, 64], decided once per step from a device reduction of the particle speeds (the step's one
-host readback). Each substep is a flat list of stages::
+[1, 64], decided on the device (``kernels/substeps.py``) from a device reduction of the particle
+speeds. Each substep is a flat list of stages::
 
     emit -> P2G -> mark cells -> body forces -> solid faces -> pressure -> extrapolate
          -> solid faces -> G2P -> advect -> clock -> push out of solids
 
-The substep length and the clock live in device arrays, so on CUDA one substep is captured as a
-CUDA graph (after one warm-up substep) and replayed ``n`` times; the CPU runs the same stages
-uncaptured.
+Everything a substep reads (its length ``substep_dt``, the clock ``sim_time``, the emitters'
+state) lives in device arrays and the substeps run as a ``wp.capture_while`` loop on a device
+counter, so on CUDA a whole step (plan, every substep, the caller's ``after`` work such as foam
+advection) is captured once as one CUDA graph (``GraphCache``) and replayed with one launch and
+no host read. The CPU runs the same stages uncaptured, the loop reading its counter on the host.
 """
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import warp as wp
 
-from ..kernels import advect, extrapolate, g2p, p2g
+from ..kernels import advect, extrapolate, frame_stats, g2p, p2g, substeps
 from .emitters import EmitterSet, seed_blocks
 from .forces import BodyForces
+from .graph import GraphCache
 from .grid import Grid
 from .pressure import PressureSolver
 from .solids import SolidSet
@@ -29,6 +34,8 @@ from .state import GridState, TransferState, WaterState
 
 MAX_SUBSTEPS = 64
 EXTRAPOLATION_LAYERS = 4
+STEP_RECORD = 1024
+"""Steps whose substep counts one frame's statistics can hold (the device record's size)."""
 
 
 class FlipSolver:
@@ -36,8 +43,10 @@ class FlipSolver:
 
     Attributes: ``grid`` (Grid), ``water`` (WaterState), ``fields`` (GridState), ``scratch``
     (TransferState), ``solids`` (SolidSet), ``emitters`` (EmitterSet), ``pressure``
-    (PressureSolver), ``forces`` (BodyForces), ``time`` (host clock, s), ``sim_time`` ((1,) device
-    clock, s), ``substep_dt`` ((1,) device array, s).
+    (PressureSolver), ``forces`` (BodyForces), ``time`` (host clock, s), ``step_clock`` ((1,)
+    float64 device clock of the step, s, equal to ``time``), ``sim_time`` ((1,) float32 device
+    clock of the substep, s), ``substep_dt`` ((1,) device array, s), ``substep_n`` ((1,) int32, the
+    last step's substep count).
 
     ``capacity`` defaults to the seeded particles plus ``EmitterSet.max_particles`` over the
     scene's duration. ``scene_dir`` resolves relative mesh paths. With ``timing`` the stages run
@@ -80,67 +89,60 @@ class FlipSolver:
         self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, self.device)
 
         self.time = 0.0
-        self.sim_time = wp.zeros(1, dtype=float, device=self.device)
-        self.substep_dt = wp.zeros(1, dtype=float, device=self.device)
-        self._max_speed = wp.zeros(1, dtype=float, device=self.device)
+        d = self.device
+        self.step_clock = wp.zeros(1, dtype=wp.float64, device=d)
+        self.sim_time = wp.zeros(1, dtype=float, device=d)
+        self.substep_dt = wp.zeros(1, dtype=float, device=d)
+        self.substep_n = wp.zeros(1, dtype=wp.int32, device=d)
+        self._substeps_left = wp.zeros(1, dtype=wp.int32, device=d)
+        self._max_speed = wp.zeros(1, dtype=float, device=d)
+        self._record_count = wp.zeros(1, dtype=wp.int32, device=d)
+        self._record = wp.zeros(STEP_RECORD, dtype=wp.int32, device=d)
+        self._stats = wp.zeros(frame_stats.size(STEP_RECORD, self.pressure.stats_capacity), dtype=wp.float64, device=d)
         # Emitted water enters at its emitter's speed before the particles can report it.
         self._emitter_speed = max((float(np.linalg.norm(e.velocity)) for e in scene.emitters), default=0.0)
+        self._gravity_norm = math.sqrt(sum(g * g for g in self.gravity))
 
         self.timing = bool(timing)
         self.stage_times: dict[str, list[float]] = {}
-        # The pressure solve's convergence loop is captured as conditional graph nodes.
-        self.use_graph = self.device.is_cuda and wp.is_conditional_graph_supported()
-        self._graphs: dict[float, wp.Graph] = {}
-        self._warm = False
-        self._step_substeps: list[int] = []
+        # With timing the stages run eagerly (each one synchronised and timed).
+        self.graphs = GraphCache(d, enabled=not self.timing)
+
+    def _plan(self, dt: float) -> None:
+        """``substep_n``, the loop counter and ``substep_dt`` for a step of ``dt`` s, on the device."""
+        advect.max_speed(self.water.particle_v, self.water.particle_count, self._max_speed)
+        # Bound on the speed reached during the step: gravity acts for dt, emitters inject their speed.
+        substeps.plan_substeps(self._max_speed, self._emitter_speed, self._gravity_norm * dt, dt,
+                               self.cfl * self.grid.dx, MAX_SUBSTEPS, self.substep_n, self._substeps_left,
+                               self.substep_dt)
 
     def substep_count(self, dt: float) -> int:
-        """Substeps for a step of ``dt`` s from the current particle speeds.
+        """Substeps a step of ``dt`` s would take from the current particle speeds (a host readback)."""
+        self._plan(dt)
+        return int(self.substep_n.numpy()[0])
 
-        Synchronisation point: the one host readback of a step (the device max-speed reduction)."""
-        advect.max_speed(self.water.particle_v, self.water.particle_count, self._max_speed)
-        speed = float(self._max_speed.numpy()[0])
-        # Bound on the speed reached during the step: gravity acts for dt, emitters inject their speed.
-        speed = max(speed, self._emitter_speed) + math.sqrt(sum(g * g for g in self.gravity)) * dt
-        n = math.ceil(dt * speed / (self.cfl * self.grid.dx))
-        return int(min(max(n, 1), MAX_SUBSTEPS))
-
-    def step(self, dt: float) -> None:
-        """Advances the water by ``dt`` s in CFL-limited substeps and sets ``particle_dv``."""
-        n = self.substep_count(dt)
-        h = dt / n
-        self.sim_time.fill_(self.time)
-        self.substep_dt.fill_(h)
-        self.scratch.particle_dv_sum.zero_()
-        if self.use_graph and not self.timing:
-            self._replay(h, n)
-        else:
-            for _ in range(n):
-                self._substep(h)
-        g2p.dv_magnitude(self.scratch.particle_dv_sum, self.water.particle_count, self.water.particle_dv)
+    def step(self, dt: float, after: Callable[[], None] | None = None) -> None:
+        """Advances the water by ``dt`` s in CFL-limited substeps and sets ``particle_dv``, then runs
+        ``after()`` (device work to include in the step's graph: it must be capturable and the same
+        object every step). On CUDA the whole step is one graph launch (one graph per ``dt`` and
+        ``after``); no host read."""
+        self.graphs.run(("step", float(dt), after), lambda: self._step(dt, after))
         self.time += dt
-        self._step_substeps.append(n)
 
-    def _replay(self, h: float, n: int) -> None:
-        """Runs ``n`` substeps of ``h`` s as replays of a graph captured once per substep length
-        (the emitters take ``h`` as a host value, so each length has its own graph)."""
-        graph = self._graphs.get(h)
-        if graph is None:
-            if not self._warm:
-                self._substep(h)  # warm-up: loads every module the substep uses before capturing
-                self._warm = True
-                n -= 1
-            with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
-                self._substep(h)
-            graph = self._graphs[h] = capture.graph
-        for _ in range(n):
-            wp.capture_launch(graph)
+    def _step(self, dt: float, after) -> None:
+        self._plan(dt)
+        substeps.begin_step(dt, self.substep_n, self.step_clock, self.sim_time, self._record_count, self._record)
+        self.scratch.particle_dv_sum.zero_()
+        wp.capture_while(self._substeps_left, self._substep, max_dt=dt)
+        g2p.dv_magnitude(self.scratch.particle_dv_sum, self.water.particle_count, self.water.particle_dv)
+        if after is not None:
+            after()
 
-    def _substep(self, h: float) -> None:
-        """One substep of ``h`` s (``substep_dt`` holds ``h`` on the device)."""
+    def _substep(self, max_dt: float) -> None:
+        """One substep of ``substep_dt[0]`` s (at most ``max_dt``), counting the loop down."""
         w, f = self.water, self.fields
         stage = self._stage
-        stage("emit", self.emitters.emit, self.sim_time, h, w)
+        stage("emit", self.emitters.emit, self.sim_time, self.substep_dt, max_dt, w)
         stage("p2g", self._p2g)
         stage("mark_cells", self._mark_cells)
         stage("forces", self.forces.apply, self.substep_dt, f.face_u, f.face_v, f.face_w)
@@ -150,7 +152,7 @@ class FlipSolver:
         stage("boundary", self.solids.set_boundary_faces, self.sim_time, f.cell_type, f.face_u, f.face_v, f.face_w)
         stage("g2p", self._g2p)
         stage("advect", self._advect)
-        stage("clock", advect.advance_clock, self.substep_dt, self.sim_time)
+        stage("clock", substeps.finish_substep, self.substep_dt, self.sim_time, self._substeps_left)
         stage("push_out", self.solids.push_out, self.sim_time, w.particle_x, w.particle_v, w.particle_count)
 
     def _stage(self, name: str, fn, *args) -> None:
@@ -197,26 +199,36 @@ class FlipSolver:
         )
 
     def frame_stats(self) -> dict:
-        """Statistics since the last call. Synchronisation point (once per frame): reads the
-        particle count and the pressure solves' records back to the host.
+        """Statistics since the last call. Synchronisation point (once per frame): the particle
+        count, the emitter totals, the substep and pressure records are gathered on the device
+        (``kernels/frame_stats.py``) and read back in one copy.
 
         Keys: ``time`` (s), ``particle_count``, ``capacity``, ``substeps`` (per step),
         ``pressure_iterations`` and ``pressure_residuals`` (per solve, relative residual),
         ``failed_solves`` (solves that missed the tolerance), ``emitted`` and ``dropped`` (emitter
         totals since the start; dropped: particles refused at capacity)."""
-        count = int(self.water.particle_count.numpy()[0])
-        solves = self.pressure.read_stats()
-        emitters = self.emitters.read_stats()
-        stats = {
+        w, e, p = self.water, self.emitters, self.pressure
+        frame_stats.gather(w.particle_count, e.emit_total, e.emit_dropped, self._record_count, self._record,
+                           p.stats_count, p.stats_missed, p.stats_iterations, p.stats_residual, p.stats_converged,
+                           self._stats)
+        host = self._stats.numpy()
+        self._record_count.zero_()
+        r, c = STEP_RECORD, p.stats_capacity
+        steps = int(host[3])
+        if steps > r:
+            warnings.warn(f"flip: {steps} steps since the last statistics, substep counts kept for the first {r}",
+                          RuntimeWarning, stacklevel=2)
+        body = host[frame_stats.HEADER:]
+        solves = p.stats_from_host(int(host[4]), int(host[5]), body[r : r + c], body[r + c : r + 2 * c],
+                                   body[r + 2 * c :])
+        return {
             "time": self.time,
-            "particle_count": count,
+            "particle_count": int(host[0]),
             "capacity": self.water.capacity,
-            "substeps": list(self._step_substeps),
+            "substeps": [int(n) for n in body[: min(steps, r)]],
             "pressure_iterations": [s["iterations"] for s in solves],
             "pressure_residuals": [s["residual"] for s in solves],
             "failed_solves": sum(1 for s in solves if not s["converged"]),
-            "emitted": emitters["emitted"],
-            "dropped": emitters["dropped"],
+            "emitted": int(host[1]),
+            "dropped": int(host[2]),
         }
-        self._step_substeps = []
-        return stats

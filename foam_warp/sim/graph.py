@@ -1,0 +1,42 @@
+"""CUDA graphs of the frame loop's device work: captured once per key, then replayed.
+
+``GraphCache.run(key, fn)`` is the one place the simulation captures graphs (the water step with
+whatever the caller adds to it, or any stage written to be capturable: fixed launch sizes, no
+host reads, everything that changes between calls in device arrays). On a CUDA device with
+conditional graph nodes (CUDA 12.4+, needed by the step's substep loop and the pressure solve's
+convergence loop) the first call of a key runs ``fn`` eagerly, which loads every module it
+launches (a capture must not load modules), the second captures it and launches the graph, and
+every later call only launches it. Elsewhere (the CPU, or ``enabled=False``) it calls ``fn``.
+"""
+from __future__ import annotations
+
+from typing import Callable, Hashable
+
+import warp as wp
+
+
+class GraphCache:
+    """Graphs by key on one device (see the module docstring)."""
+
+    def __init__(self, device, enabled: bool = True):
+        self.device = wp.get_device(device)
+        self.enabled = bool(enabled) and self.device.is_cuda and wp.is_conditional_graph_supported()
+        self._graphs: dict[Hashable, wp.Graph] = {}
+        self._warm: set[Hashable] = set()
+
+    def run(self, key: Hashable, fn: Callable[[], None]) -> None:
+        """Runs ``fn()`` (see the module docstring: eager, captured, or replayed)."""
+        if not self.enabled or self.device.is_capturing:
+            fn()
+            return
+        graph = self._graphs.get(key)
+        if graph is None:
+            if key not in self._warm:
+                fn()
+                self._warm.add(key)
+                return
+            with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+                fn()
+            graph = self._graphs[key] = capture.graph
+        wp.capture_launch(graph)
+
