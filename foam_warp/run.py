@@ -1,4 +1,4 @@
-"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite]``.
+"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite] [--profile]``.
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
 memory and output folders that would be overwritten, then runs the simulation with a
@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scene key, e.g. --set domain.resolution=64 --set solids[0].motion.angular_velocity=3")
     parser.add_argument("--overwrite", action="store_true", help="replace the contents of an existing output folder")
+    parser.add_argument("--profile", action="store_true",
+                        help="synchronise the device around every stage for exact per-stage times in run.json (slower)")
     return parser
 
 
@@ -63,7 +65,8 @@ def _run(args) -> int:
 
     from .simulation import Simulation
 
-    sim = Simulation(scene, scene_path=Path(args.scene), device=device, overwrite=args.overwrite)
+    sim = Simulation(scene, scene_path=Path(args.scene), device=device, overwrite=args.overwrite,
+                     profile=args.profile)
     from tqdm import tqdm
 
     with tqdm(total=scene.time.frames, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:

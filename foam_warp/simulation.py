@@ -8,6 +8,7 @@ every output frame the frame is written (step 13).
 """
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 from typing import Callable, Iterator
@@ -18,59 +19,27 @@ import warp as wp
 from .screen.camera import Camera
 from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
+from .stage_clock import StageClock
 
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
-
-
-class StageClock:
-    """Wall-clock milliseconds per named stage, synchronising the device around each stage.
-
-    Timing costs one device synchronisation per stage and frame; it is what ``run.json``
-    reports as per-stage timings.
-    """
-
-    def __init__(self, device):
-        self.device = device
-        self.total_ms: dict[str, float] = {}
-        self.calls: dict[str, int] = {}
-
-    def __call__(self, name: str):
-        clock = self
-
-        class _Scope:
-            def __enter__(self):
-                wp.synchronize_device(clock.device)
-                self.t0 = time.perf_counter()
-
-            def __exit__(self, *exc):
-                wp.synchronize_device(clock.device)
-                dt = (time.perf_counter() - self.t0) * 1e3
-                clock.total_ms[name] = clock.total_ms.get(name, 0.0) + dt
-                clock.calls[name] = clock.calls.get(name, 0) + 1
-
-        return _Scope()
-
-    def summary(self) -> dict:
-        return {
-            k: {"total_ms": v, "calls": self.calls[k], "mean_ms": v / self.calls[k]}
-            for k, v in self.total_ms.items()
-        }
 
 
 class Simulation:
     """A scene, built on one device, advanced frame by frame and written to ``output.dir``.
 
     ``write_outputs=False`` runs the same stages without writing files (training data).
+    ``profile=True`` synchronises the device around every stage for exact stage times
+    (``StageClock``) and runs foam advection as a stage of its own.
     """
 
     def __init__(self, scene, scene_path: str | Path | None = None, device: str = "cpu",
-                 overwrite: bool = False, write_outputs: bool = True):
+                 overwrite: bool = False, write_outputs: bool = True, profile: bool = False):
         self.scene = scene
         self.scene_path = Path(scene_path) if scene_path else None
         self.device = wp.get_device(device)
         self.write_outputs = write_outputs
         self.out_dir = Path(scene.output.dir)
-        self.clock = StageClock(self.device)
+        self.clock = StageClock(self.device, profile=profile)
 
         scene_dir = self.scene_path.parent if self.scene_path else Path(".")
         self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
@@ -88,6 +57,14 @@ class Simulation:
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
         self.step_dt = self.frame_dt / self.steps_per_frame
+        # Foam advection (step 12), one callable for every step so that it joins the water step's
+        # graph on CUDA (unless the foam is emitted between the two, or stages are profiled).
+        self._foam_advance = None
+        self._foam_in_step = False
+        if self.foam is not None:
+            self._foam_advance = functools.partial(self.foam.advance, self.step_dt, self.solver.fields,
+                                                   self.solver.solids, self.solver.sim_time)
+            self._foam_in_step = not (scene.foam.every_step or profile)
         self.frame = 0
         self.frame_records: list[dict] = []
         self._writer = None
@@ -117,14 +94,15 @@ class Simulation:
                 self.foam.emit(self.screen.maps, self.solver.fields, frame)
 
     def _step(self, frame: int) -> None:
+        # "flip_step" includes foam advection when it runs in the step's graph.
         with self.clock("flip_step"):
-            self.solver.step(self.step_dt)
+            self.solver.step(self.step_dt, after=self._foam_advance if self._foam_in_step else None)
         self._step_index += 1
-        if self.foam is not None:
+        if self.foam is not None and not self._foam_in_step:
             if self.scene.foam.every_step:
                 self._project_and_emit(frame)
             with self.clock("foam_advect"):
-                self.foam.advance(self.step_dt, self.solver.fields, self.solver.solids, self.solver.sim_time)
+                self.solver.graphs.run(("foam_advect", self.step_dt), self._foam_advance)
 
     def advance_frame(self) -> dict:
         """Advances one output frame (``steps_per_frame`` steps) and returns its statistics.
@@ -137,8 +115,9 @@ class Simulation:
             self._step(self.frame)
         if self.foam is None or not self.scene.foam.every_step:
             self._project_and_emit(self.frame)
+        stats = self.solver.frame_stats()  # synchronises: the frame's wall time ends here
         wall_ms = (time.perf_counter() - t0) * 1e3
-        stats = self.solver.frame_stats()
+        self.clock.flush()
         record = {
             "frame": self.frame,
             "time": self.frame * self.frame_dt,
