@@ -27,10 +27,11 @@ def plan_substeps_kernel(
     substeps_left: wp.array[wp.int32],
     substep_dt: wp.array[float],
 ):
-    speed = wp.max(wp.float64(max_speed[0]), emitter_speed) + growth
+    v = wp.float64(max_speed[0])
+    speed = wp.max(v, emitter_speed) + growth
     x = dt * speed / cfl_dx
     n = max_substeps
-    if wp.isfinite(x):
+    if wp.isfinite(v) and wp.isfinite(x):
         if x < wp.float64(max_substeps):
             n = wp.max(int(wp.ceil(x)), 1)
     substep_n[0] = n

@@ -39,6 +39,11 @@ def run(emitters, water, dt, steps, t0=0.0):
     return counts
 
 
+def totals(em):
+    """The emitters' device counters (the solver gathers them into its frame statistics)."""
+    return {"emitted": int(em.emit_total.numpy()[0]), "dropped": int(em.emit_dropped.numpy()[0])}
+
+
 def live(water):
     n = int(water.particle_count.numpy()[0])
     return (water.particle_x.numpy()[:n], water.particle_v.numpy()[:n], water.particle_id.numpy()[:n],
@@ -106,7 +111,7 @@ def test_nozzle_rate_exact_over_steps(device):
     depth = 0.7 - x[new, 1]
     assert depth.min() >= -1e-6 and depth.max() <= 1.5 * dt + 1e-6
     assert em.max_particles(steps * dt) >= counts[-1] - 10
-    assert em.read_stats() == {"emitted": counts[-1] - 10, "dropped": 0}
+    assert totals(em) == {"emitted": counts[-1] - 10, "dropped": 0}
 
 
 def test_start_stop_window(device):
@@ -130,7 +135,7 @@ def test_capacity_caps_and_counts_drops(device):
     total = 2 * math.floor(2.0e-2 * 8 / GRID.dx**3 * 0.1 + 1e-6)
     assert total > 100
     assert counts[-1] == 1000
-    assert em.read_stats() == {"emitted": 100, "dropped": total - 100}
+    assert totals(em) == {"emitted": 100, "dropped": total - 100}
     _, _, ids, _ = live(water)
     np.testing.assert_array_equal(ids[900:], np.arange(5, 105))
 
