@@ -133,7 +133,7 @@ def dam_break_scene(res: int, n_particles: int, preconditioner: str, dt: float =
 
 def bench_step(device, res: int = 128, n_particles: int = 2_000_000, preconditioner: str = "mg",
                dt: float = 1.0 / 60.0, warmup: int = 2, repeat: int = 10, stage_steps: int = 3) -> dict:
-    """Whole ``FlipSolver.step(dt)`` of the dam break from rest (on CUDA: the captured substep).
+    """Whole ``FlipSolver.step(dt)`` of the dam break from rest (on CUDA: one graph launch per step).
 
     Also reports the substeps of the timed steps, the pressure iterations, and a per-stage
     breakdown (ms per substep, median) from ``stage_steps`` further steps run with ``timing``
@@ -144,13 +144,14 @@ def bench_step(device, res: int = 128, n_particles: int = 2_000_000, preconditio
     timed = stats["substeps"][-repeat:]
     iterations = stats["pressure_iterations"][-sum(timed):]
     result |= {
-        "graph": solver.use_graph,
+        "graph": solver.graphs.enabled,
         "substeps": timed,
         "ms_per_substep": result["median_ms"] / statistics.median(timed),
         "pressure_iterations_median": statistics.median(iterations),
         "failed_solves": stats["failed_solves"],
     }
     solver.timing = True
+    solver.graphs.enabled = False  # timed stages run eagerly
     solver.stage_times.clear()
     for _ in range(stage_steps):
         solver.step(dt)

@@ -12,7 +12,12 @@ Suites (sizes in :data:`PLANS`):
 - ``full``: the sweeps: particles 1e4..1e7 and grids 32^3..256^3 on CUDA (1e4..1e6 particles,
   16^3..64^3 cells on the CPU), and whole frames of the dam break and the two-boxes tank.
 - ``paper``: the paper's scale (Table 3: two_boxes, 1.7M water particles, 150^3, 400x300
-  maps, network denoiser) with the targets of issue 6.
+  maps, network denoiser) with the targets of issues 6 and 13, and on CUDA the 128^3 dam break
+  at CFL 5 (ms per frame against its target).
+
+On CUDA the ``full`` and ``paper`` suites also run ``frame_newton_dam_break``: our FLIP against
+Newton's implicit MPM on the same 2 x 1 x 1 m column (``benchmarks.newton_peer``; the peer is
+skipped with a note where newton is not installed).
 
 Whole frames time ``Simulation.advance_frame`` (``foam_warp.simulation``, outputs off): each
 timed call advances the scene by one more frame, so the state moves on between repetitions.
@@ -76,6 +81,7 @@ class Plan:
     frame_repeat: int
     tolerance: float = 1e-5
     targets: bool = False
+    newton_dx: float | None = None  # the Newton peer's dam break (benchmarks.newton_peer) at this cell size
 
 
 SMALL_SCREEN = ["screen.resolution=[100, 75]"]
@@ -130,13 +136,14 @@ PLANS: dict[tuple[str, bool], Plan] = {
         frames=[("dam_break", ["domain.resolution=64", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES),
                 ("dam_break", ["domain.resolution=128", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES),
                 ("two_boxes", [])],
-        warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=5),
+        warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=5, newton_dx=0.0212),
     ("paper", True): Plan(
         particles=[1_700_000], particle_res=150, shuffled=[1_700_000], grid=[150], step_grid=[150],
         splat=[1_700_000, 3_300_000], map=(400, 300), map_particles=1_700_000, foam=[1_000_000], foam_res=150,
         usd=[(1_700_000, 100_000)], denoise=["compact", "paper"],
-        frames=[("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"])],
-        warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=10, targets=True),
+        frames=[("two_boxes", []), ("two_boxes", ["denoiser.kind=adaptive"]),
+                ("dam_break", ["domain.resolution=128", "time.cfl=5.0"], YARDSTICK_WARMUP_FRAMES)],
+        warmup=3, repeat=20, slow_repeat=10, frame_warmup=2, frame_repeat=10, targets=True, newton_dx=0.0212),
 }
 PLANS[("test", True)] = PLANS[("test", False)]
 
@@ -155,8 +162,9 @@ CUDA_YARDSTICKS = {
     "copy": {"what": "device copy, H100", "GB_s": 3000.0},
 }
 
-# Issue 6, point 4: the paper-scale targets on the GPU.
-TARGETS = {"p2g": 0.5, "pressure_mg": 4.0, "frame_step": 10.0}
+# Issue 6, point 4: the paper-scale targets on the GPU; issue 13, point 4: the whole-frame ones (two_boxes
+# ms per step, the 128^3 dam break at CFL 5 ms per frame: Blender FLIP Fluids' 16.7 s / 1000).
+TARGETS = {"p2g": 0.5, "pressure_mg": 4.0, "frame_step": 5.0, "frame_dam_break_128": 16.7}
 
 
 def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1, frames: int = 3) -> dict:
@@ -165,7 +173,9 @@ def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1
     Builds the simulation (outputs off), advances ``warmup_frames`` (module loading, graph
     capture), then times ``frames`` further frames, each bracketed by device synchronisations.
     Returns ms per frame and per step, the stage breakdown of the timed frames (the simulation's
-    stage clock, mean ms per call), particle, foam and pressure-iteration counts.
+    stage clock, mean ms per call: device-event times, no per-stage synchronisation), particle,
+    foam and pressure-iteration counts, and whether each step ran as one CUDA graph
+    (``step_graphs``: the graphs captured, one per step length).
     """
     from foam_warp.scene.loader import load_scene
     from foam_warp.simulation import Simulation
@@ -199,6 +209,7 @@ def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1
         "pressure_iterations": [r.get("pressure_iterations") for r in records],
         "pressure_failures": sum(int(r.get("pressure_failures") or 0) for r in records),
         "frame_wall_ms": [r.get("wall_ms") for r in records],
+        "graph_step": sim.solver.graphs.enabled, "step_graphs": len(sim.solver.graphs),
     }
     foam = last.get("foam")
     if isinstance(foam, dict):
@@ -226,7 +237,7 @@ def _dam_column_particles(res: int) -> int:
 
 def build_cases(suite: str, device) -> list[Case]:
     """Every case of ``suite`` on ``device`` (nothing runs until a case's ``run`` is called)."""
-    from . import denoise_cases, flip_cases, foam_cases, io_cases, peers, pressure_cases, screen_cases
+    from . import denoise_cases, flip_cases, foam_cases, io_cases, newton_peer, peers, pressure_cases, screen_cases
 
     device = wp.get_device(device)
     cuda = device.is_cuda
@@ -312,12 +323,22 @@ def build_cases(suite: str, device) -> list[Case]:
         label = _override_label(overrides)
         res = int(label["res"]) if "res" in label else None
         yard = BLENDER_FLIP.get(res) if scene == "dam_break" and "cfl" in label else None
+        target, target_of = None, "ms_per_step"
+        if p.targets and scene == "two_boxes" and "denoiser" not in label:
+            target = TARGETS["frame_step"]
+        elif p.targets and scene == "dam_break" and res == 128 and label.get("cfl") == "5.0":
+            target, target_of = TARGETS["frame_dam_break_128"], "median_ms"
         add(f"frame_{scene}",
             lambda scene=scene, overrides=overrides, warm=warm: bench_frame(device, scene, overrides,
                                                                             warmup_frames=warm,
                                                                             frames=p.frame_repeat),
-            {"scene": scene, **label}, yardstick=yard,
-            target_ms=TARGETS["frame_step"] if p.targets and scene == "two_boxes" and "denoiser" not in label else None,
-            target_of="ms_per_step")
+            {"scene": scene, **label}, yardstick=yard, target_ms=target, target_of=target_of)
+
+    if p.newton_dx is not None:
+        frames = 60  # t = 0 to 1 s
+        add("frame_newton_dam_break",
+            lambda: newton_peer.run_ours(device, p.newton_dx, frames=frames, warmup=p.frame_warmup),
+            {"dx": p.newton_dx, "ppc": 8},
+            peers=lambda rec: newton_peer.newton_peer(device, rec, frames=frames, warmup=p.frame_warmup))
     return cases
 

@@ -191,3 +191,28 @@ def test_mg_sweep_rows(tmp_path):
     assert len(rows[0]["levels"]) > len(rows[1]["levels"])  # a larger coarsest size stops coarsening sooner
     b = mg_sweep.kernel_breakdown(wp.get_device("cpu"), 8)  # the eager, host-checked solve (timings on CUDA only)
     assert b["solve"]["converged"] and b["solve"]["iterations"] > 0
+
+
+def test_newton_peer_ours_side_and_missing_newton(monkeypatch):
+    """Our side of the Newton dam break: the same column (2 x 1.01 x 1 m at 8 per cell) in the
+    4 x 4 x 1 m tank, timed per 1/60 s frame with counts and the front; Newton itself is an
+    optional peer, skipped with a note where it does not import."""
+    import builtins
+
+    from benchmarks import newton_peer
+
+    ours = newton_peer.run_ours("cpu", dx=0.25, frames=4, warmup=1)
+    assert ours["grid"] == [16, 16, 4] and ours["repeat"] == 3 and len(ours["substeps"]) == 4
+    # 8 per cell over 8 x 4 x 4 full cells, plus the candidates below y = 1.01 of the fifth layer.
+    assert 8 * 8 * 4 * 4 <= ours["particles"] < 8 * 8 * 4 * 4 + 0.1 * 8 * 8 * 4
+    assert 2.0 - 0.25 < ours["front_x_m"] < 4.0 and ours["failed_solves"] == 0
+    real_import = builtins.__import__
+
+    def no_newton(name, *args, **kwargs):
+        if name == "newton" or name.startswith("newton."):
+            raise ImportError("No module named 'newton'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_newton)
+    (peer,) = newton_peer.newton_peer("cpu", ours, frames=2, warmup=1)
+    assert "newton not installed" in peer["skipped"]

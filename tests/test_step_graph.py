@@ -141,7 +141,7 @@ def test_captured_step_equals_eager_step(device):
         stats = solver.frame_stats()
         results.append((*live(solver), stats))
         if graphs:
-            assert len(solver.graphs._graphs) == 1  # the first step warmed up, the second captured
+            assert len(solver.graphs) == 1  # the first step warmed up, the second captured
     (xa, va, sa), (xb, vb, sb) = results
     assert sa["substeps"] == sb["substeps"] and max(sa["substeps"]) >= 2
     assert sa["particle_count"] == sb["particle_count"] > 0 and sa["emitted"] == sb["emitted"] > 0

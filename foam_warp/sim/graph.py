@@ -40,3 +40,6 @@ class GraphCache:
             graph = self._graphs[key] = capture.graph
         wp.capture_launch(graph)
 
+    def __len__(self) -> int:
+        """Graphs captured so far."""
+        return len(self._graphs)
