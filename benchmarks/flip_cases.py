@@ -151,7 +151,6 @@ def bench_step(device, res: int = 128, n_particles: int = 2_000_000, preconditio
         "failed_solves": stats["failed_solves"],
     }
     solver.timing = True
-    solver.graphs.enabled = False  # timed stages run eagerly
     solver.stage_times.clear()
     for _ in range(stage_steps):
         solver.step(dt)

@@ -16,11 +16,13 @@ import warp as wp
 
 
 class GraphCache:
-    """Graphs by key on one device (see the module docstring)."""
+    """Graphs by key on one device (see the module docstring). ``supported``: this device can
+    capture them; ``enabled``: they are used (set it False to launch everything eagerly)."""
 
     def __init__(self, device, enabled: bool = True):
         self.device = wp.get_device(device)
-        self.enabled = bool(enabled) and self.device.is_cuda and wp.is_conditional_graph_supported()
+        self.supported = self.device.is_cuda and wp.is_conditional_graph_supported()
+        self.enabled = bool(enabled) and self.supported
         self._graphs: dict[Hashable, wp.Graph] = {}
         self._warm: set[Hashable] = set()
 

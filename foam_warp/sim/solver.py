@@ -103,10 +103,19 @@ class FlipSolver:
         self._emitter_speed = max((float(np.linalg.norm(e.velocity)) for e in scene.emitters), default=0.0)
         self._gravity_norm = math.sqrt(sum(g * g for g in self.gravity))
 
-        self.timing = bool(timing)
         self.stage_times: dict[str, list[float]] = {}
-        # With timing the stages run eagerly (each one synchronised and timed).
-        self.graphs = GraphCache(d, enabled=not self.timing)
+        self.graphs = GraphCache(d)
+        self.timing = timing
+
+    @property
+    def timing(self) -> bool:
+        """Whether the stages run eagerly, each synchronised and timed into ``stage_times``."""
+        return self._timing
+
+    @timing.setter
+    def timing(self, on: bool) -> None:
+        self._timing = bool(on)
+        self.graphs.enabled = self.graphs.supported and not self._timing
 
     def _plan(self, dt: float) -> None:
         """``substep_n``, the loop counter and ``substep_dt`` for a step of ``dt`` s, on the device."""
