@@ -61,6 +61,10 @@ def test_step_clocks_and_substep_record(device):
     assert stats["substeps"] == counts and counts[0] < counts[-1]  # the blob falls faster
     assert len(stats["pressure_iterations"]) == sum(counts)
     assert solver.frame_stats()["substeps"] == [] and solver.frame_stats()["pressure_iterations"] == []
+    solver.time = 0.25  # a restart sets both clocks
+    solver.step(dt)
+    assert solver.step_clock.numpy()[0] == solver.time == 0.25 + dt
+    assert solver.sim_time.numpy()[0] == pytest.approx(0.25 + dt, rel=1e-6)
 
 
 def test_substep_record_overflow_warns(device, monkeypatch):

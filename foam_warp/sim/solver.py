@@ -88,9 +88,9 @@ class FlipSolver:
         self.pressure = PressureSolver(self.grid, scene.pressure, self.device)
         self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, self.device)
 
-        self.time = 0.0
         d = self.device
         self.step_clock = wp.zeros(1, dtype=wp.float64, device=d)
+        self._time = 0.0
         self.sim_time = wp.zeros(1, dtype=float, device=d)
         self.substep_dt = wp.zeros(1, dtype=float, device=d)
         self.substep_n = wp.zeros(1, dtype=wp.int32, device=d)
@@ -106,6 +106,16 @@ class FlipSolver:
         self.stage_times: dict[str, list[float]] = {}
         self.graphs = GraphCache(d)
         self.timing = timing
+
+    @property
+    def time(self) -> float:
+        """The simulated time, s (host mirror of ``step_clock``; setting it sets both)."""
+        return self._time
+
+    @time.setter
+    def time(self, t: float) -> None:
+        self._time = float(t)
+        self.step_clock.fill_(self._time)
 
     @property
     def timing(self) -> bool:
@@ -136,7 +146,7 @@ class FlipSolver:
         object every step). On CUDA the whole step is one graph launch (one graph per ``dt`` and
         ``after``); no host read."""
         self.graphs.run(("step", float(dt), after), lambda: self._step(dt, after))
-        self.time += dt
+        self._time += dt
 
     def _step(self, dt: float, after) -> None:
         self._plan(dt)
