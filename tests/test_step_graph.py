@@ -139,6 +139,8 @@ def test_captured_step_equals_eager_step(device):
     results = []
     for graphs in (True, False):
         solver = FlipSolver(scene, device)
+        if not solver.graphs.supported:
+            pytest.skip("no conditional CUDA graph nodes (CUDA 12.4+ driver needed)")
         solver.graphs.enabled = graphs
         for _ in range(6):
             solver.step(dt)
@@ -160,10 +162,14 @@ def test_captured_frame_with_foam_equals_eager(device):
     runs = []
     for graphs in (True, False):
         sim = tiny_simulation(device)
+        if not sim.solver.graphs.supported:
+            pytest.skip("no conditional CUDA graph nodes (CUDA 12.4+ driver needed)")
         sim.solver.graphs.enabled = graphs
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             records = [sim.advance_frame() for _ in range(2)]
+        # Foam advection rides in the step's graph: one graph for every step of both frames.
+        assert len(sim.solver.graphs) == (1 if graphs else 0)
         runs.append((*live(sim.solver), records, int(sim.foam.foam.foam_count.numpy()[0])))
     (xa, _, ra, fa), (xb, _, rb, fb) = runs
     assert [r["substeps"] for r in ra] == [r["substeps"] for r in rb]
