@@ -30,12 +30,18 @@ def make_water(capacity, device, count=0, next_id=0):
 def run(emitters, water, dt, steps, t0=0.0):
     """Steps the emitters with a device clock; returns the live count after each step."""
     sim_time = wp.array([t0], dtype=float, device=water.particle_x.device)
+    substep_dt = wp.array([dt], dtype=float, device=water.particle_x.device)
     counts = []
     for s in range(steps):
         sim_time.assign([t0 + s * dt])
-        emitters.emit(sim_time, dt, water)
+        emitters.emit(sim_time, substep_dt, dt, water)
         counts.append(int(water.particle_count.numpy()[0]))
     return counts
+
+
+def totals(em):
+    """The emitters' device counters (the solver gathers them into its frame statistics)."""
+    return {"emitted": int(em.emit_total.numpy()[0]), "dropped": int(em.emit_dropped.numpy()[0])}
 
 
 def live(water):
@@ -105,7 +111,7 @@ def test_nozzle_rate_exact_over_steps(device):
     depth = 0.7 - x[new, 1]
     assert depth.min() >= -1e-6 and depth.max() <= 1.5 * dt + 1e-6
     assert em.max_particles(steps * dt) >= counts[-1] - 10
-    assert em.read_stats() == {"emitted": counts[-1] - 10, "dropped": 0}
+    assert totals(em) == {"emitted": counts[-1] - 10, "dropped": 0}
 
 
 def test_start_stop_window(device):
@@ -129,7 +135,7 @@ def test_capacity_caps_and_counts_drops(device):
     total = 2 * math.floor(2.0e-2 * 8 / GRID.dx**3 * 0.1 + 1e-6)
     assert total > 100
     assert counts[-1] == 1000
-    assert em.read_stats() == {"emitted": 100, "dropped": total - 100}
+    assert totals(em) == {"emitted": 100, "dropped": total - 100}
     _, _, ids, _ = live(water)
     np.testing.assert_array_equal(ids[900:], np.arange(5, 105))
 
@@ -189,8 +195,8 @@ def test_rotating_emitter_turns_its_velocity(device):
 
 
 @wp.kernel
-def advance_clock(dt: float, sim_time: wp.array[float]):
-    sim_time[0] = sim_time[0] + dt
+def advance_clock(dt: wp.array[float], sim_time: wp.array[float]):
+    sim_time[0] = sim_time[0] + dt[0]
 
 
 def _emission_push_out_run(device, graph: bool):
@@ -204,11 +210,12 @@ def _emission_push_out_run(device, graph: bool):
     water = make_water(20000, device)
     sim_time = wp.zeros(1, dtype=float, device=device)
     dt = 0.004
+    substep_dt = wp.array([dt], dtype=float, device=device)
 
     def step():
-        em.emit(sim_time, dt, water)
+        em.emit(sim_time, substep_dt, dt, water)
         solids.push_out(sim_time, water.particle_x, water.particle_v, water.particle_count)
-        wp.launch(advance_clock, dim=1, inputs=[dt], outputs=[sim_time], device=device)
+        wp.launch(advance_clock, dim=1, inputs=[substep_dt], outputs=[sim_time], device=device)
 
     if graph:
         step()
