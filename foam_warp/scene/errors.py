@@ -65,7 +65,15 @@ def show_value(value, limit: int = 60) -> str:
     if isinstance(value, dict):
         return "a mapping"
     if isinstance(value, (list, tuple)):
-        text = "[" + ", ".join(show_value(v, limit) for v in value) + "]"
+        parts, length = [], 2
+        for v in value:  # stops once the text is long enough: a value may be huge (or shared, through aliases)
+            if length > limit:
+                break
+            parts.append(show_value(v, limit))
+            length += len(parts[-1]) + 2
+        text = "[" + ", ".join(parts) + ("]" if len(parts) == len(value) else ", ...]")
+    elif isinstance(value, str):
+        text = repr(value[: limit + 1])
     else:
         text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,10 +1,7 @@
 """Loading scene files: strict YAML, ``--set`` overrides, and errors that name file and key.
 
-PyYAML's SafeLoader follows YAML 1.1: it reads ``1e-5`` as a string, ``on``/``no`` as
-booleans and keeps the last of duplicate keys (DESIGN.md section 7). ``SceneLoader``
-resolves plain scalars as YAML 1.2's core schema does instead (decimal integers, floats
-with or without a dot, ``true``/``false``, ``null``), and duplicate keys are rejected with
-their line numbers.
+The YAML itself is read by ``yaml_reader`` (YAML 1.2 scalars, duplicate keys rejected, file
+size, nesting depth and alias expansion bounded before anything is validated).
 """
 from __future__ import annotations
 
@@ -14,74 +11,13 @@ import types
 import typing
 from pathlib import Path
 
-import yaml
 from pydantic import BaseModel, ValidationError
 
 from .errors import SceneError, format_key_path, show_value
 from .schema import InvalidAt, Scene
+from .yaml_reader import MAX_SCENE_BYTES, parse_yaml
 
 SUPPORTED_VERSIONS = (1,)
-
-
-class SceneLoader(yaml.SafeLoader):
-    """A SafeLoader with YAML 1.2 core-schema scalars (see the module docstring)."""
-
-    yaml_implicit_resolvers = {}
-
-
-_RESOLVERS = [
-    ("tag:yaml.org,2002:bool", r"^(?:true|True|TRUE|false|False|FALSE)$", "tTfF"),
-    ("tag:yaml.org,2002:int", r"^[-+]?(?:0|[1-9][0-9_]*)$", "-+0123456789"),
-    ("tag:yaml.org,2002:float",
-     r"""^(?:[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?
-         |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
-         |[-+]?\.(?:inf|Inf|INF)
-         |\.(?:nan|NaN|NAN))$""", "-+0123456789."),
-    ("tag:yaml.org,2002:null", r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
-    ("tag:yaml.org,2002:merge", r"^(?:<<)$", "<"),
-]
-for _tag, _pattern, _first in _RESOLVERS:
-    SceneLoader.add_implicit_resolver(_tag, re.compile(_pattern, re.X), list(_first))
-
-
-def parse_yaml(text: str, file) -> object:
-    """Parses one YAML document with ``SceneLoader``; duplicate keys and syntax errors raise SceneError."""
-    loader = SceneLoader(text)
-    try:
-        node = loader.get_single_node()
-        if node is None:
-            return None
-        _reject_duplicates(node, (), file, set())
-        return loader.construct_document(node)
-    except yaml.MarkedYAMLError as e:
-        mark = e.problem_mark or e.context_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise SceneError(file, None, f"{where}{e.problem or e.context}") from None
-    except yaml.YAMLError as e:
-        raise SceneError(file, None, f"invalid YAML: {e}") from None
-    finally:
-        loader.dispose()
-
-
-def _reject_duplicates(node: yaml.Node, loc: tuple, file, seen_nodes: set) -> None:
-    if id(node) in seen_nodes:  # an alias: already checked
-        return
-    seen_nodes.add(id(node))
-    if isinstance(node, yaml.MappingNode):
-        first_line: dict[tuple, int] = {}
-        for key_node, value_node in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                continue
-            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
-            line = key_node.start_mark.line + 1
-            if (key_node.tag, key) in first_line:
-                raise SceneError(file, format_key_path((*loc, key)),
-                                 f"duplicate key on line {line} (first on line {first_line[key_node.tag, key]})")
-            first_line[key_node.tag, key] = line
-            _reject_duplicates(value_node, (*loc, key), file, seen_nodes)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            _reject_duplicates(item, (*loc, i), file, seen_nodes)
 
 
 def load_scene(path, overrides: typing.Iterable[str] = ()) -> Scene:
@@ -94,15 +30,21 @@ def load_scene(path, overrides: typing.Iterable[str] = ()) -> Scene:
     file = str(path)
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(p, "rb") as f:  # at most one byte past the limit, whatever the file's size
+            raw = f.read(MAX_SCENE_BYTES + 1)
     except FileNotFoundError:
         raise SceneError(file, None, "file not found") from None
     except IsADirectoryError:
         raise SceneError(file, None, "is a folder, not a scene file") from None
-    except UnicodeDecodeError:
-        raise SceneError(file, None, "is not UTF-8 text") from None
-    except OSError as e:
-        raise SceneError(file, None, f"cannot be read: {e.strerror}") from None
+    except (OSError, ValueError) as e:
+        raise SceneError(file, None, f"cannot be read: {getattr(e, 'strerror', None) or e}") from None
+    if len(raw) > MAX_SCENE_BYTES:
+        raise SceneError(file, None, f"is larger than {MAX_SCENE_BYTES // 2**20} MiB; a scene file holds at most "
+                                     f"{MAX_SCENE_BYTES:,} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(file, None, f"is not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start})") from None
     data = parse_yaml(text, file)
     if not isinstance(data, dict):
         got = "an empty file" if data is None else f"a {_yaml_kind(data)}"

@@ -2,8 +2,11 @@
 
 Strict means: unknown keys are errors, a number is never read from a string (an int is
 accepted where a float is expected), booleans are only ``true``/``false``, non-finite
-numbers are rejected, and every range below is checked. Vectors are lists of three numbers
-in SI units with y up. Everything has a default except ``name`` and ``domain``.
+numbers are rejected, strings hold no control characters, and every range below is checked:
+every size, count and coordinate has an upper bound (``MAX_MAGNITUDE``, ``MAX_FRAMES``, ...),
+so no finite value overflows, hangs a kernel or exhausts memory before the memory check
+(``foam_warp.device``) sees it. Vectors are lists of three numbers in SI units with y up.
+Everything has a default except ``name`` and ``domain``.
 
 Shape- and type-specific keys (a box's ``size``, a rotation's ``angular_velocity``) are
 required where they apply and rejected where they do not; optional ones are filled in, so
@@ -15,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import unicodedata
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
@@ -22,6 +26,7 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, model_validator
 
 from ..sim.grid import Grid
+from ..sim.obj import ObjError, read_obj
 from .errors import format_key_path, show_value
 
 
@@ -57,11 +62,46 @@ def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return tuple(c / n for c in v)
 
 
-Vec3 = Annotated[tuple[float, float, float], _fixed_list(3, "numbers")]
-"""A point or vector, ``[x, y, z]``."""
+MAX_MAGNITUDE = 1e6
+"""Bound on every coordinate, length and vector component (m, m/s, m/s^2): 1000 km."""
+MAX_FRAMES = 1_000_000
+MAX_STEPS_PER_FRAME = 10_000
+MAX_MAP_NODES = 8192
+"""Map nodes along each screen axis."""
+MAX_FILTER_SIZE = 63
+"""Largest filter: its binomial weights sum to 2^(n-1), which with the depths and accelerations
+they weigh must stay far inside float32 (2^127 overflows)."""
+MAX_SPLAT_RADIUS_CELLS = 8
+"""screen.particle_radius is at most this many cells: every particle splats a disc of nodes."""
+MAX_LIST = 1024
+"""Most entries of fluid.blocks, solids, emitters and forces (keyframes: MAX_KEYFRAMES)."""
+MAX_KEYFRAMES = 100_000
+MAX_TEXT = 4096
+"""Longest string (a path: Linux's PATH_MAX)."""
+MAX_NAME = 100
+"""Longest scene or solid name: it names files (``<name>.topology.usda``) and USD prims."""
+MAX_SEED = 2**31 - 1
+FLOAT32_MAX = 3.4e38
+
+
+def _printable(text: str) -> str:
+    for i, ch in enumerate(text):
+        if unicodedata.category(ch) in ("Cc", "Cs"):
+            raise ValueError(f"must not contain control characters (got {show_value(text)}: U+{ord(ch):04X} at "
+                             f"character {i + 1})")
+    return text
+
+
+Text = Annotated[str, Field(min_length=1, max_length=MAX_TEXT), AfterValidator(_printable)]
+"""A non-empty string without control characters (paths)."""
+Real = Annotated[float, Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
+Vec3 = Annotated[tuple[Real, Real, Real], _fixed_list(3, "numbers")]
+"""A point or vector, ``[x, y, z]``, each component within +-MAX_MAGNITUDE."""
 Direction = Annotated[Vec3, AfterValidator(_unit)]
 """A non-zero direction, normalised to unit length when the scene is loaded."""
 Positive = Annotated[float, Field(gt=0)]
+Length = Annotated[float, Field(gt=0, le=MAX_MAGNITUDE)]
+"""A positive length (m) of at most MAX_MAGNITUDE."""
 
 REQUIRED = ...
 """Marks a shape- or type-specific key that must be given (see ``_check_variant``)."""
@@ -96,14 +136,17 @@ class TimeConfig(_Model):
     """Time stepping and output frames."""
 
     dt: float = Field(1.0 / 60.0, gt=0, description="step length (s); each step is split into CFL-limited substeps; at most one frame")
-    fps: float = Field(30.0, gt=0, description="output frames per second")
-    frames: int = Field(48, ge=1, description="number of output frames")
+    fps: float = Field(30.0, gt=0, le=1000, description="output frames per second")
+    frames: int = Field(48, ge=1, le=MAX_FRAMES, description="number of output frames")
     cfl: float = Field(1.0, gt=0, description="CFL number: a substep moves the fastest particle at most cfl cells")
 
     @model_validator(mode="after")
     def _step_within_frame(self):
         if self.dt > 1.0 / self.fps * (1.0 + 1e-9):
             raise InvalidAt(("dt",), f"must be <= the frame time 1/fps = {1.0 / self.fps:.6g} (got {self.dt:g})")
+        if 1.0 / self.fps / self.dt > MAX_STEPS_PER_FRAME:
+            raise InvalidAt(("dt",), f"must be >= 1/fps / {MAX_STEPS_PER_FRAME:,} = {1.0 / self.fps / MAX_STEPS_PER_FRAME:.3g}"
+                                     f" (at most {MAX_STEPS_PER_FRAME:,} steps per frame; got {self.dt:g})")
         return self
 
 
@@ -129,7 +172,7 @@ class FluidBlock(_Model):
     lower: Optional[Vec3] = Field(None, description="box: lower corner (m)")
     upper: Optional[Vec3] = Field(None, description="box: upper corner (m)")
     center: Optional[Vec3] = Field(None, description="sphere: centre (m)")
-    radius: Optional[Positive] = Field(None, description="sphere: radius (m)")
+    radius: Optional[Length] = Field(None, description="sphere: radius (m)")
 
     @model_validator(mode="after")
     def _shape_keys(self):
@@ -161,7 +204,7 @@ class FluidConfig(_Model):
     flip_ratio: float = Field(0.97, ge=0, le=1, description="FLIP share of the FLIP/PIC blend (transfer flip)")
     particles_per_cell: int = Field(8, ge=1, le=64, description="particles seeded per grid cell")
     gravity: Vec3 = Field((0.0, -9.81, 0.0), description="gravitational acceleration (m/s^2)")
-    blocks: list[FluidBlock] = Field([], description="initial water; may be empty when emitters bring the water")
+    blocks: list[FluidBlock] = Field([], max_length=MAX_LIST, description="initial water; may be empty when emitters bring the water")
 
 
 class PressureConfig(_Model):
@@ -169,13 +212,13 @@ class PressureConfig(_Model):
 
     preconditioner: Literal["jacobi", "mg"] = Field("mg", description="jacobi | mg (geometric multigrid V-cycle)")
     tolerance: float = Field(1e-5, gt=0, lt=1, description="relative residual at which CG stops")
-    max_iterations: int = Field(500, ge=1, description="CG iteration cap; a solve that reaches it is reported")
+    max_iterations: int = Field(500, ge=1, le=100_000, description="CG iteration cap; a solve that reaches it is reported")
 
 
 class Keyframe(_Model):
     """A pose of a keyframed object; poses are interpolated linearly between keyframes."""
 
-    time: float = Field(ge=0, description="time (s)")
+    time: float = Field(ge=0, le=1e9, description="time (s)")
     position: Vec3 = Field(description="world position of the object's centre (m)")
     rotation_deg: Vec3 = Field((0.0, 0.0, 0.0), description="rotation about the centre: Euler angles (degrees) applied about X, then Y, then Z (USD rotateXYZ)")
 
@@ -186,9 +229,9 @@ class MotionConfig(_Model):
     type: Literal["static", "rotate", "translate", "keyframes"] = Field("static", description="static | rotate | translate | keyframes")
     axis: Optional[Direction] = Field(None, description="rotate: rotation axis (default [0, 1, 0])")
     pivot: Optional[Vec3] = Field(None, description="rotate: point on the axis (m); default the object's centre")
-    angular_velocity: Optional[float] = Field(None, description="rotate: angular velocity (rad/s), right-handed about axis")
+    angular_velocity: Optional[Real] = Field(None, description="rotate: angular velocity (rad/s), right-handed about axis")
     velocity: Optional[Vec3] = Field(None, description="translate: velocity (m/s)")
-    keyframes: Optional[list[Keyframe]] = Field(None, description="keyframes: poses in increasing time; held before the first and after the last")
+    keyframes: Optional[list[Keyframe]] = Field(None, max_length=MAX_KEYFRAMES, description="keyframes: poses in increasing time; held before the first and after the last")
 
     @model_validator(mode="after")
     def _type_keys(self):
@@ -248,15 +291,15 @@ SOLID_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"
 class SolidConfig(_Model):
     """A kinematic solid: box, sphere, cylinder or triangle mesh (OBJ)."""
 
-    name: Optional[str] = Field(None, pattern=SOLID_NAME, description="USD prim name under /World/Solids; default solid_<index>")
+    name: Optional[str] = Field(None, pattern=SOLID_NAME, max_length=MAX_NAME, description="USD prim name under /World/Solids; default solid_<index>")
     shape: Literal["box", "sphere", "cylinder", "mesh"] = Field(description="box | sphere | cylinder | mesh")
     center: Optional[Vec3] = Field(None, description="centre (m) at t = 0; for a mesh, where its local origin goes; optional with keyframes motion")
-    size: Optional[Annotated[tuple[Positive, Positive, Positive], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
-    radius: Optional[Positive] = Field(None, description="sphere, cylinder: radius (m)")
-    height: Optional[Positive] = Field(None, description="cylinder: full height along axis (m)")
+    size: Optional[Annotated[tuple[Length, Length, Length], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
+    radius: Optional[Length] = Field(None, description="sphere, cylinder: radius (m)")
+    height: Optional[Length] = Field(None, description="cylinder: full height along axis (m)")
     axis: Optional[Direction] = Field(None, description="cylinder: axis direction (default [0, 1, 0])")
-    path: Optional[str] = Field(None, min_length=1, description="mesh: OBJ file, relative to the scene file's folder")
-    scale: Optional[Positive] = Field(None, description="mesh: uniform scale of the OBJ's coordinates (default 1)")
+    path: Optional[Text] = Field(None, description="mesh: OBJ file, relative to the scene file's folder")
+    scale: Optional[Length] = Field(None, description="mesh: uniform scale of the OBJ's coordinates (default 1)")
     motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
 
     @model_validator(mode="after")
@@ -283,30 +326,10 @@ class SolidConfig(_Model):
             a = rotation @ np.asarray(self.axis)
             half = np.abs(a) * self.height / 2.0 + self.radius * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
         else:
-            points = c + (read_obj_vertices(base_dir / self.path) * self.scale) @ rotation.T
+            # Every vertex, used by a face or not: sim/solids.py builds the mesh from the same file.
+            points = c + (read_obj(base_dir / self.path).points * self.scale) @ rotation.T
             return points.min(axis=0), points.max(axis=0)
         return c - half, c + half
-
-
-def read_obj_vertices(path: Path) -> np.ndarray:
-    """The ``v`` lines of an OBJ file as an (N, 3) float64 array; raises ValueError if there are none."""
-    try:
-        lines = Path(path).read_text(errors="replace").splitlines()
-    except FileNotFoundError:
-        raise ValueError(f"file not found: {path}") from None
-    except OSError as e:
-        raise ValueError(f"cannot read {path}: {e.strerror}") from None
-    rows = []
-    for n, line in enumerate(lines, 1):
-        parts = line.split()
-        if parts and parts[0] == "v":
-            try:
-                rows.append([float(p) for p in parts[1:4]])
-            except ValueError:
-                raise ValueError(f"{path}: line {n}: bad vertex {line.strip()!r}") from None
-    if not rows or any(len(r) != 3 for r in rows):
-        raise ValueError(f"{path}: no valid 'v x y z' vertex lines")
-    return np.array(rows, dtype=np.float64)
 
 
 class EmitterConfig(_Model):
@@ -314,13 +337,13 @@ class EmitterConfig(_Model):
 
     shape: Literal["box", "sphere", "nozzle"] = Field(description="box | sphere | nozzle")
     center: Optional[Vec3] = Field(None, description="centre (m) at t = 0; must lie inside the domain; optional with keyframes motion")
-    radius: Optional[Positive] = Field(None, description="sphere, nozzle: radius (m)")
-    size: Optional[Annotated[tuple[Positive, Positive, Positive], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
+    radius: Optional[Length] = Field(None, description="sphere, nozzle: radius (m)")
+    size: Optional[Annotated[tuple[Length, Length, Length], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
     direction: Optional[Direction] = Field(None, description="nozzle: normal of the disc (default: the direction of velocity)")
     velocity: Vec3 = Field((0.0, 0.0, 0.0), description="velocity of the emitted water (m/s), in the emitter's frame (it turns with the emitter)")
-    rate: float = Field(gt=0, description="volume of water emitted per second (m^3/s)")
-    start: float = Field(0.0, ge=0, description="time emission starts (s)")
-    stop: Optional[float] = Field(None, description="time emission stops (s); null for never")
+    rate: float = Field(gt=0, le=MAX_MAGNITUDE, description="volume of water emitted per second (m^3/s)")
+    start: float = Field(0.0, ge=0, le=1e9, description="time emission starts (s)")
+    stop: Optional[float] = Field(None, le=1e9, description="time emission stops (s); null for never")
     motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
 
     @model_validator(mode="after")
@@ -352,8 +375,8 @@ class ForceConfig(_Model):
     type: Literal["vortex"] = Field(description="vortex")
     center: Vec3 = Field(description="a point on the vortex axis (m)")
     axis: Direction = Field((0.0, 1.0, 0.0), description="vortex axis direction")
-    strength: float = Field(description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense")
-    softening: float = Field(0.01, gt=0, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
+    strength: float = Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX, description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense")
+    softening: float = Field(0.01, gt=0, le=FLOAT32_MAX, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
 
 
 class CameraConfig(_Model):
@@ -363,8 +386,8 @@ class CameraConfig(_Model):
     look_at: Optional[Vec3] = Field(None, description="point looked at (m); default the domain's centre")
     up: Direction = Field((0.0, 1.0, 0.0), description="up direction")
     fov_deg: float = Field(45.0, gt=0, lt=180, description="vertical field of view (degrees)")
-    near: float = Field(0.05, gt=0, description="near clipping distance (m)")
-    far: float = Field(100.0, gt=0, description="far clipping distance (m); > near")
+    near: float = Field(0.05, gt=0, le=MAX_MAGNITUDE, description="near clipping distance (m)")
+    far: float = Field(100.0, gt=0, le=MAX_MAGNITUDE, description="far clipping distance (m); > near")
 
     @model_validator(mode="after")
     def _near_far(self):
@@ -376,9 +399,9 @@ class CameraConfig(_Model):
 class FilterConfig(_Model):
     """The adaptive binomial filter (Eq 6): size n* = |d| * alpha where |d| > eta, else 3."""
 
-    alpha: float = Field(12.0, ge=0, description="filter size per unit of acceleration |d|")
-    eta: float = Field(0.05, ge=0, description="acceleration threshold (m/s) above which the size adapts")
-    max_size: int = Field(15, ge=3, description="largest filter size (odd)")
+    alpha: float = Field(12.0, ge=0, le=FLOAT32_MAX, description="filter size per unit of acceleration |d|")
+    eta: float = Field(0.05, ge=0, le=FLOAT32_MAX, description="acceleration threshold (m/s) above which the size adapts")
+    max_size: int = Field(15, ge=3, le=MAX_FILTER_SIZE, description="largest filter size (odd)")
 
     @model_validator(mode="after")
     def _odd(self):
@@ -390,10 +413,10 @@ class FilterConfig(_Model):
 class ScreenConfig(_Model):
     """The screen-space maps: Nx x Ny nodes, h pixels apart (W = Nx h, H = Ny h pixels)."""
 
-    resolution: Annotated[tuple[Annotated[int, Field(ge=2)], Annotated[int, Field(ge=2)]],
+    resolution: Annotated[tuple[Annotated[int, Field(ge=2, le=MAX_MAP_NODES)], Annotated[int, Field(ge=2, le=MAX_MAP_NODES)]],
                           _fixed_list(2, "integers")] = Field((400, 300), description="map nodes [Nx, Ny]")
-    spacing: float = Field(2.0, gt=0, description="node spacing h (pixels)")
-    particle_radius: Optional[Positive] = Field(None, description="particle radius r for splatting (m); null for the default derived from dx")
+    spacing: float = Field(2.0, gt=0, le=1000, description="node spacing h (pixels)")
+    particle_radius: Optional[Length] = Field(None, description="particle radius r for splatting (m); null for the default derived from dx")
     filter: FilterConfig = Field(default_factory=FilterConfig, description="adaptive filter parameters")
 
 
@@ -421,13 +444,13 @@ class DenoiserConfig(_Model):
     """How the maps are cleaned before curvature and candidates."""
 
     kind: Literal["network", "binomial", "adaptive", "none"] = Field("network", description="network | binomial (n = 3) | adaptive | none")
-    checkpoint: str = Field("default", min_length=1, description="network: 'default' (the shipped weights) or a checkpoint path")
+    checkpoint: Text = Field("default", description="network: 'default' (the shipped weights) or a checkpoint path")
 
 
 class OutputConfig(_Model):
     """What is written, and where."""
 
-    dir: Optional[str] = Field(None, min_length=1, description="output folder, relative to the working directory; default out/<name>")
+    dir: Optional[Text] = Field(None, description="output folder, relative to the working directory; default out/<name>")
     usd: bool = Field(True, description="write the USD cache")
     maps: bool = Field(False, description="write maps/NNNN.exr per frame")
     preview: bool = Field(False, description="write preview/NNNN.png per frame")
@@ -438,15 +461,15 @@ class Scene(_Model):
     """A whole scene file. Validate with ``foam_warp.scene.loader`` to get file-and-key errors."""
 
     version: Literal[1] = Field(1, description="scene file format version")
-    name: str = Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_-]*$", description="scene name: letters, digits, _ and -; names the USD file")
-    seed: int = Field(0, ge=0, description="random seed of particle jitter and foam emission")
+    name: str = Field(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_-]*$", max_length=MAX_NAME, description="scene name: letters, digits, _ and -; names the USD file")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="random seed of particle jitter and foam emission")
     time: TimeConfig = Field(default_factory=TimeConfig, description="time stepping")
     domain: DomainConfig = Field(description="the simulated box")
     fluid: FluidConfig = Field(default_factory=FluidConfig, description="the liquid")
     pressure: PressureConfig = Field(default_factory=PressureConfig, description="the pressure solve")
-    solids: list[SolidConfig] = Field([], description="kinematic solids")
-    emitters: list[EmitterConfig] = Field([], description="continuous water sources")
-    forces: list[ForceConfig] = Field([], description="external force fields besides gravity")
+    solids: list[SolidConfig] = Field([], max_length=MAX_LIST, description="kinematic solids")
+    emitters: list[EmitterConfig] = Field([], max_length=MAX_LIST, description="continuous water sources")
+    forces: list[ForceConfig] = Field([], max_length=MAX_LIST, description="external force fields besides gravity")
     camera: CameraConfig = Field(default_factory=CameraConfig, description="projection camera")
     screen: ScreenConfig = Field(default_factory=ScreenConfig, description="screen-space maps")
     foam: FoamConfig = Field(default_factory=FoamConfig, description="foam")
@@ -481,7 +504,7 @@ class Scene(_Model):
             for key, center, rotation in solid.motion.poses(solid.center):
                 try:
                     a, b = solid.bounds_at(center, rotation, base_dir)
-                except ValueError as e:
+                except ObjError as e:
                     raise InvalidAt(("solids", i, "path"), str(e)) from None
                 if outside(a, b):
                     raise InvalidAt(("solids", i, *key), f"the solid's bounding box {_vec(a)} .. {_vec(b)} reaches outside {where}")
@@ -490,6 +513,11 @@ class Scene(_Model):
                 c = np.array(center)
                 if outside(c, c):
                     raise InvalidAt(("emitters", i, *key), f"the emitter's centre {_vec(c)} lies outside {where}")
+        radius = self.screen.particle_radius
+        dx = self.grid().dx
+        if radius is not None and radius > MAX_SPLAT_RADIUS_CELLS * dx:
+            raise InvalidAt(("screen", "particle_radius"), f"must be <= {MAX_SPLAT_RADIUS_CELLS} cells = "
+                                                           f"{MAX_SPLAT_RADIUS_CELLS * dx:.4g} m (got {radius:g})")
         self._default_camera()
         if self.output.dir is None:
             self.output.dir = f"out/{self.name}"

@@ -2,8 +2,9 @@
 
 Reads ``v`` (x y z [w]) and ``f`` lines; face corners may be ``v``, ``v/vt``, ``v//vn`` or
 ``v/vt/vn`` with 1-based or negative (relative) vertex indices. Every other statement
-(``vn``, ``vt``, ``o``, ``g``, ``s``, ``usemtl``, ``mtllib``, ...) is ignored. Errors name
-the file and the line.
+(``vn``, ``vt``, ``o``, ``g``, ``s``, ``usemtl``, ``mtllib``, ...) is ignored. The file must
+be UTF-8 (ASCII) text of at most ``MAX_OBJ_BYTES``, hold at least one face, and every face
+must name existing vertices with finite coordinates. Errors name the file and the line.
 """
 from __future__ import annotations
 
@@ -12,6 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+MAX_OBJ_BYTES = 256 * 2**20
+"""Largest OBJ file read (256 MiB, some 5 million triangles)."""
 
 
 class ObjError(ValueError):
@@ -52,9 +56,19 @@ def read_obj(path) -> ObjMesh:
     """Reads the polygons of the OBJ file at ``path``; raises ObjError on malformed input."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as err:
-        raise ObjError(path, 0, f"cannot read: {err.strerror or err}") from None
+        with open(path, "rb") as f:
+            raw = f.read(MAX_OBJ_BYTES + 1)
+    except FileNotFoundError:
+        raise ObjError(path, 0, "file not found") from None
+    except (OSError, ValueError) as err:
+        raise ObjError(path, 0, f"cannot read: {getattr(err, 'strerror', None) or err}") from None
+    if len(raw) > MAX_OBJ_BYTES:
+        raise ObjError(path, 0, f"larger than {MAX_OBJ_BYTES // 2**20} MiB")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw.count(b"\n", 0, err.start) + 1
+        raise ObjError(path, line, f"not UTF-8 text (byte 0x{raw[err.start]:02x})") from None
     points: list[tuple[float, float, float]] = []
     counts: list[int] = []
     indices: list[int] = []
