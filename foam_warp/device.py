@@ -1,7 +1,11 @@
 """Choosing the Warp device and refusing scenes that cannot fit in its memory.
 
-``check_memory_fit`` runs before anything is allocated, so an oversized grid or particle
-count is a clear error naming the scene key to change, never an out-of-memory crash.
+``check_memory_fit`` runs before anything is allocated, so an oversized grid, particle
+count, foam capacity or map is a clear error naming the scene key to change, never an
+out-of-memory crash. The bytes per cell, particle and map node below are what the solver,
+``ScreenMaps``, ``FoamSystem`` (``FoamState`` twice, ``TriangleState``) and the network
+denoiser really allocate; ``tests/test_memory.py`` measures the allocations of a built
+``Simulation`` against them.
 """
 from __future__ import annotations
 
@@ -15,14 +19,26 @@ from .scene.schema import Scene
 __all__ = ["DeviceError", "MemoryEstimate", "resolve_device", "estimate_particles", "estimate_memory",
            "available_memory", "check_memory_fit"]
 
-GRID_BYTES_PER_CELL = 4 * (12 + 12 + 1)
-"""Face arrays (velocity, transfer weights, previous velocity, extrapolation scratch: 4 per
-axis, ~12 floats per cell), pressure / CG / multigrid buffers (~12 floats per cell) and the
-int32 cell type."""
-WATER_BYTES_PER_PARTICLE = 80
-"""particle_x, _v (12 bytes each), _affine (36), _dv (4), _id (8), plus sorting scratch."""
-FOAM_BYTES_PER_PARTICLE = 64
-"""foam_x, _v (12 each), _age, _lifetime (4 each), _kind (4), _id (8), plus compaction scratch."""
+GRID_BYTES_PER_CELL = 116
+"""Measured 113-117 bytes a cell (32^3 to 96^3): face velocities and their transfer weights,
+previous velocities and extrapolation scratch (GridState, TransferState), the pressure
+system, CG's buffers and the multigrid levels, the int32 cell type."""
+WATER_BYTES_PER_PARTICLE = 84
+"""particle_x, _v (12 bytes each), _affine (36), _dv (4), _id (8) and the step's dv sum (12)."""
+FOAM_BYTES_PER_PARTICLE = 96
+"""foam_x, _v (12 each), _age, _lifetime, _kind (4 each), _id (8), twice (the compaction
+scratch is a second FoamState), plus the alive flag and slot (4 each)."""
+MAP_BYTES_PER_NODE = 64
+"""The seven maps (Z, D, M, Z*, D*, F*, C*: 4 bytes each), the 64-bit depth key, the filter's
+two scratch maps, two view-depth maps and the vec3 normal."""
+TRIANGLE_BYTES_PER_NODE = 280
+"""With foam: four triangles per lattice cell of the maps (2D and 3D vertices, count and
+offset: 272 bytes) and the per-cell count and offset (8)."""
+NETWORK_BYTES_PER_NODE = 2048
+"""The network denoiser's peak working memory: measured 1.8-2.0 KB a node for the compact
+preset in float32 on the CPU (512x384 and 1024x768 maps); bfloat16 on CUDA needs less."""
+MAX_ESTIMATE = 2**70
+"""Estimates are capped here (far beyond any device) so that no scene overflows them."""
 
 
 def resolve_device(spec: str) -> str:
@@ -53,31 +69,48 @@ def resolve_device(spec: str) -> str:
 def estimate_particles(scene: Scene) -> int:
     """Water particles the scene will hold at most: its fluid blocks' volume plus what its
     emitters add over the whole run, at ``particles_per_cell`` per cell of volume dx^3."""
+    return sum(_particles_by_source(scene).values())
+
+
+def _particles_by_source(scene: Scene) -> dict[str, int]:
+    """Water particles by the key that brings them: ``fluid.blocks`` and each ``emitters[i].rate``."""
     dx = scene.grid().dx
-    volume = sum(b.volume() for b in scene.fluid.blocks)
-    volume += sum(e.emitted_volume(scene.duration()) for e in scene.emitters)
-    return int(round(volume / dx**3 * scene.fluid.particles_per_cell))
+    per_volume = scene.fluid.particles_per_cell / dx**3
+    volumes = {"fluid.blocks": sum(b.volume() for b in scene.fluid.blocks)}
+    for i, e in enumerate(scene.emitters):
+        volumes[f"emitters[{i}].rate"] = e.emitted_volume(scene.duration())
+    return {key: _count(v * per_volume) for key, v in volumes.items()}
+
+
+def _count(x: float) -> int:
+    return int(round(x)) if x < MAX_ESTIMATE else MAX_ESTIMATE
 
 
 @dataclass(frozen=True)
 class MemoryEstimate:
-    """Bytes a scene needs on its device, by part."""
+    """Bytes a scene needs on its device, by part: ``screen`` is the maps, their filters, the
+    foam triangles and the network denoiser's working memory, all sized by ``screen.resolution``."""
 
     grid: int
     water: int
     foam: int
+    screen: int
 
     @property
     def total(self) -> int:
-        return self.grid + self.water + self.foam
+        return self.grid + self.water + self.foam + self.screen
 
 
 def estimate_memory(scene: Scene) -> MemoryEstimate:
-    """Estimated device bytes of the grid, the water particles and the foam capacity."""
-    foam = scene.foam.max_particles * FOAM_BYTES_PER_PARTICLE if scene.foam.enabled else 0
+    """Estimated device bytes of the grid, the water particles, the foam capacity and the maps."""
+    foam_on = scene.foam.enabled
+    nx, ny = scene.screen.resolution
+    per_node = MAP_BYTES_PER_NODE + (NETWORK_BYTES_PER_NODE if scene.denoiser.kind == "network" else 0)
+    screen = nx * ny * per_node + (nx - 1) * (ny - 1) * (TRIANGLE_BYTES_PER_NODE if foam_on else 0)
     return MemoryEstimate(grid=scene.grid().cell_count * GRID_BYTES_PER_CELL,
                           water=estimate_particles(scene) * WATER_BYTES_PER_PARTICLE,
-                          foam=foam)
+                          foam=scene.foam.max_particles * FOAM_BYTES_PER_PARTICLE if foam_on else 0,
+                          screen=screen)
 
 
 def available_memory(device: str) -> int | None:
@@ -105,20 +138,30 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None) -> Memo
     has free (``free`` bytes, default :func:`available_memory`); returns the estimate.
 
     The error names the key of the largest part: ``domain.resolution`` for the grid,
-    ``fluid.particles_per_cell`` for the water, ``foam.max_particles`` for the foam."""
+    ``fluid.particles_per_cell`` for the water (or ``emitters[i].rate`` when one emitter brings
+    most of it), ``foam.max_particles`` for the foam and ``screen.resolution`` for the maps."""
     need = estimate_memory(scene)
     free = available_memory(device) if free is None else free
     if free is None or need.total <= free:
         return need
-    part, key = max([(need.grid, "domain.resolution"), (need.water, "fluid.particles_per_cell"),
-                     (need.foam, "foam.max_particles")])
+    sources = _particles_by_source(scene)
+    water_key = max(sources, key=sources.get)
+    if water_key == "fluid.blocks" or sources[water_key] * 2 < sum(sources.values()):
+        water_key = "fluid.particles_per_cell"
+    part, key = max([(need.grid, "domain.resolution"), (need.water, water_key),
+                     (need.foam, "foam.max_particles"), (need.screen, "screen.resolution")])
     nx, ny, nz = scene.grid().shape
+    sx, sy = scene.screen.resolution
     raise DeviceError(
         f"the scene needs about {_gib(need.total)} on {device} but only {_gib(free)} is free "
-        f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {estimate_particles(scene):,} water particles: "
-        f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}); "
-        f"lower {key} ({_gib(part)} of it)", key_path=key)
+        f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(estimate_particles(scene))} water particles: "
+        f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}; "
+        f"{sx}x{sy} maps: {_gib(need.screen)}); lower {key} ({_gib(part)} of it)", key_path=key)
 
 
 def _gib(n: int) -> str:
-    return f"{n / 2**30:.2f} GiB"
+    return f"{n / 2**30:.2f} GiB" if n < 2**60 else f"{n / 2**30:.3g} GiB"
+
+
+def _num(n: int) -> str:
+    return f"{n:,}" if n < 10**15 else f"{n:.3g}"

@@ -64,6 +64,8 @@ def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
 
 MAX_MAGNITUDE = 1e6
 """Bound on every coordinate, length and vector component (m, m/s, m/s^2): 1000 km."""
+MIN_EXTENT = 1e-3
+"""Smallest extent of the domain along each axis (m)."""
 MAX_FRAMES = 1_000_000
 MAX_STEPS_PER_FRAME = 10_000
 MAX_MAP_NODES = 8192
@@ -136,7 +138,7 @@ class TimeConfig(_Model):
     """Time stepping and output frames."""
 
     dt: float = Field(1.0 / 60.0, gt=0, description="step length (s); each step is split into CFL-limited substeps; at most one frame")
-    fps: float = Field(30.0, gt=0, le=1000, description="output frames per second")
+    fps: float = Field(30.0, ge=1e-3, le=1000, description="output frames per second")
     frames: int = Field(48, ge=1, le=MAX_FRAMES, description="number of output frames")
     cfl: float = Field(1.0, gt=0, description="CFL number: a substep moves the fastest particle at most cfl cells")
 
@@ -160,8 +162,9 @@ class DomainConfig(_Model):
     @model_validator(mode="after")
     def _positive_extent(self):
         for a in range(3):
-            if self.upper[a] <= self.lower[a]:
-                raise InvalidAt(("upper", a), f"must be > lower[{a}] = {self.lower[a]:g} (got {self.upper[a]:g})")
+            if self.upper[a] < self.lower[a] + MIN_EXTENT:
+                raise InvalidAt(("upper", a), f"must be >= lower[{a}] + {MIN_EXTENT:g} m = {self.lower[a] + MIN_EXTENT:g}"
+                                              f" (got {self.upper[a]:g})")
         return self
 
 

@@ -1,0 +1,81 @@
+"""The memory check counts what a Simulation really allocates: grid, water, foam, maps."""
+import numpy as np
+import pytest
+import warp as wp
+
+from foam_warp.device import DeviceError, check_memory_fit, estimate_memory
+from foam_warp.scene.loader import validate_scene
+
+
+def _array_bytes(*roots) -> int:
+    """Bytes of every distinct ``wp.array`` reachable from ``roots`` through attributes,
+    lists, tuples and dicts (CG's preallocated buffers included)."""
+    seen, found = set(), {}
+    stack = list(roots)
+    device_type = type(wp.get_device("cpu"))
+    while stack:
+        obj = stack.pop()
+        if id(obj) in seen or isinstance(obj, (str, bytes, int, float, bool, type(None), np.ndarray, type, device_type)):
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, wp.array):
+            found[obj.ptr or id(obj)] = obj.capacity or 0
+        elif isinstance(obj, dict):
+            stack.extend(obj.values())
+        elif isinstance(obj, (list, tuple, set)):
+            stack.extend(obj)
+        elif hasattr(obj, "__dict__"):
+            stack.extend(vars(obj).values())
+    return sum(found.values())
+
+
+def _scene(resolution=32, screen=(200, 150), foam=100_000, denoiser="adaptive"):
+    return validate_scene({
+        "name": "m", "time": {"frames": 2},
+        "domain": {"upper": [1, 0.5, 0.5], "resolution": resolution},
+        "fluid": {"blocks": [{"lower": [0, 0, 0], "upper": [0.5, 0.3, 0.5]}]},
+        "screen": {"resolution": list(screen)}, "foam": {"max_particles": foam},
+        "denoiser": {"kind": denoiser}, "output": {"usd": False}})
+
+
+def test_estimate_matches_the_real_allocations():
+    from foam_warp.simulation import Simulation
+
+    scene = _scene()
+    sim = Simulation(scene, device="cpu", write_outputs=False)
+    est = estimate_memory(scene)
+    screen = _array_bytes(sim.screen, sim.foam.triangles)
+    foam = _array_bytes(sim.foam) - _array_bytes(sim.foam.triangles)
+    water_and_grid = _array_bytes(sim.solver)
+    assert screen == pytest.approx(est.screen, rel=0.05)
+    assert foam == pytest.approx(est.foam, rel=0.02)
+    assert water_and_grid == pytest.approx(est.water + est.grid, rel=0.10)
+
+
+def test_screen_maps_and_network_are_counted():
+    small, big = estimate_memory(_scene(screen=(400, 300))), estimate_memory(_scene(screen=(8000, 8000)))
+    assert big.screen > 8000 * 8000 * 300  # maps, filters and foam triangles: > 300 bytes a node
+    network = estimate_memory(_scene(screen=(400, 300), denoiser="network"))
+    assert network.screen - small.screen >= 400 * 300 * 1024
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(_scene(screen=(8000, 8000)), "cpu", free=8 * 2**30)
+    assert info.value.key_path == "screen.resolution" and "8000x8000 maps" in str(info.value)
+
+
+def test_foam_capacity_counted_at_its_real_size():
+    est = estimate_memory(_scene(foam=10_000_000))
+    assert est.foam == 10_000_000 * 96  # two FoamStates (44 bytes each) and the alive flag and slot
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(_scene(foam=10_000_000), "cpu", free=2**29)
+    assert info.value.key_path == "foam.max_particles"
+
+
+def test_emitter_rate_named_when_it_brings_the_water():
+    scene = validate_scene({
+        "name": "e", "time": {"frames": 100, "fps": 1, "dt": 0.5},
+        "domain": {"upper": [1, 1, 1], "resolution": 64},
+        "emitters": [{"shape": "sphere", "center": [0.5, 0.5, 0.5], "radius": 0.1, "rate": 1e6}],
+        "foam": {"enabled": False}, "denoiser": {"kind": "none"}})
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(scene, "cpu", free=2**30)
+    assert info.value.key_path == "emitters[0].rate"
