@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from .device import check_memory_fit, resolve_device
+from .preflight import preflight
 from .scene.errors import UserError
 from .scene.loader import load_scene
 
@@ -60,6 +61,7 @@ def _run(args) -> int:
     check_memory_fit(scene, device)
     out_dir = Path(scene.output.dir)
     _check_output_dir(out_dir, args.overwrite)
+    preflight(scene, args.scene, device)
 
     from .simulation import Simulation
 
@@ -69,7 +71,7 @@ def _run(args) -> int:
     with tqdm(total=scene.time.frames, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:
         def progress(stats: dict) -> None:
             bar.set_postfix_str(
-                f"frame {stats['frame']}, {stats['ms_per_step']:.1f} ms/step, {stats['particles']:,} particles, "
+                f"frame {stats['frame']}, {stats['flip_ms_per_step']:.1f} ms/step, {stats['particles']:,} particles, "
                 f"{stats['foam']:,} foam, {stats['pressure_iterations']} CG it", refresh=False)
             bar.update(1)
 

@@ -133,8 +133,10 @@ class Simulation:
         """
         self.frame += 1
         t0 = time.perf_counter()
+        flip_ms_before = self.clock.total_ms.get("flip_step", 0.0)
         for _ in range(self.steps_per_frame):
             self._step(self.frame)
+        flip_ms = self.clock.total_ms.get("flip_step", 0.0) - flip_ms_before
         if self.foam is None or not self.scene.foam.every_step:
             self._project_and_emit(self.frame)
         wall_ms = (time.perf_counter() - t0) * 1e3
@@ -144,6 +146,7 @@ class Simulation:
             "time": self.frame * self.frame_dt,
             "wall_ms": wall_ms,
             "ms_per_step": wall_ms / self.steps_per_frame,
+            "flip_ms_per_step": flip_ms / self.steps_per_frame,  # the water step alone (steps 1-4)
             "particles": int(stats["particle_count"]),
             "substeps": stats["substeps"],
             "pressure_iterations": [int(i) for i in stats["pressure_iterations"]],
@@ -265,7 +268,7 @@ class Simulation:
                     self._write_manifest(done=False)
                 if progress is not None:
                     progress({
-                        "frame": record["frame"], "ms_per_step": record["ms_per_step"],
+                        "frame": record["frame"], "flip_ms_per_step": record["flip_ms_per_step"],
                         "particles": record["particles"],
                         "foam": record["foam"]["foam_count"] if self.foam else 0,
                         "pressure_iterations": max(record["pressure_iterations"], default=0),

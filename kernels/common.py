@@ -83,9 +83,14 @@ def cell_of(lower: wp.vec3, dx: float, x: wp.vec3, nx: int, ny: int, nz: int):
     )
 
 
+PCG_INCREMENT = wp.constant(wp.uint32(2891336453))
+"""Above 2^31: as a ``wp.uint32`` constant it is emitted as an unsigned C++ literal (an
+inline ``wp.uint32(2891336453)`` is emitted through an int32 and draws a conversion warning)."""
+
+
 @wp.func
 def hash_u32(x: wp.uint32):
     """PCG-style integer hash, for deterministic per-item random streams."""
-    x = x * wp.uint32(747796405) + wp.uint32(2891336453)
+    x = x * wp.uint32(747796405) + PCG_INCREMENT
     w = ((x >> ((x >> wp.uint32(28)) + wp.uint32(4))) ^ x) * wp.uint32(277803737)
     return (w >> wp.uint32(22)) ^ w

@@ -180,7 +180,7 @@ def test_missing_and_foreign_checkpoints(tmp_path):
     with pytest.raises(CheckpointError, match="not a foam_warp denoiser checkpoint"):
         load_checkpoint(tmp_path / "f.pt")
     torch.save({"model": {}, "config": {}, "format": "x", "obj": np.random.default_rng()}, tmp_path / "p.pt")
-    with pytest.raises(CheckpointError, match="weights_only"):
+    with pytest.raises(CheckpointError, match="blocked: .*weights_only=True"):
         load_checkpoint(tmp_path / "p.pt")
     assert resolve_checkpoint_path("default") == DEFAULT_WEIGHTS
     assert DEFAULT_WEIGHTS.parent.name == "weights" and DEFAULT_WEIGHTS.parent.parent.name == "denoise"

@@ -403,3 +403,11 @@ def test_export_writes_half_weights_and_card(data_dir, tmp_path):
     assert all(v.dtype == torch.float16 for v in ckpt["model"].values() if v.is_floating_point())
     assert build_model_from_checkpoint(out).config.preset == "small"
     assert export.main([str(tmp_path / "nothing"), "--out", str(out)]) == 2  # clear error, no traceback
+    # Without --out the export stays in the run folder; the shipped weights and card are untouched.
+    from foam_warp.denoise.checkpoint import DEFAULT_WEIGHTS
+
+    shipped = [(p, p.stat().st_mtime_ns, p.read_bytes()) for p in (DEFAULT_WEIGHTS, DEFAULT_WEIGHTS.parent / "MODEL_CARD.md")]
+    assert export.main([str(run)]) == 0
+    assert load_checkpoint(run / "export" / "default.pt")["config"]["preset"] == "small"
+    assert (run / "export" / "MODEL_CARD.md").is_file()
+    assert all(p.stat().st_mtime_ns == t and p.read_bytes() == b for p, t, b in shipped)

@@ -1,7 +1,10 @@
 """Export a training run's best checkpoint as shipped weights, with a model card.
 
-    python -m training.export RUN [--data DIR] [--out foam_warp/denoise/weights/default.pt] [--eval REPORT_DIR]
+    python -m training.export RUN [--data DIR] [--out RUN/export/default.pt] [--eval REPORT_DIR]
 
+Writes into the run folder (``RUN/export/default.pt``) unless ``--out`` says where: shipping the
+weights with the package (``--out foam_warp/denoise/weights/default.pt``) is an explicit choice,
+never the default, since it replaces the shipped weights and their model card.
 Writes the weights in float16 (``save_checkpoint(half=True)``: the network runs in fp32 or bf16
 either way) and ``MODEL_CARD.md`` beside them: architecture, parameters, the data it was trained
 on (the run's data manifest), steps, losses and, when given, the evaluation report's table.
@@ -19,7 +22,8 @@ from foam_warp.io.atomic import atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import summarize_shards
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "foam_warp" / "denoise" / "weights" / "default.pt"
+EXPORT_NAME = Path("export") / "default.pt"
+"""Where in the run folder the export goes by default."""
 
 
 def model_card(run: Path, ckpt: dict, model, data: dict | None, metrics: dict, evaluation: str | None) -> str:
@@ -66,7 +70,9 @@ def main(argv=None) -> int:
     p.add_argument("run", help="training run folder (holds best.pt and metrics.json)")
     p.add_argument("--data", default=None, nargs="+",
                    help="the data folder(s) (their manifest.json files go into the card)")
-    p.add_argument("--out", default=str(DEFAULT_OUT))
+    p.add_argument("--out", default=None,
+                   help="weights file to write, MODEL_CARD.md beside it (default RUN/export/default.pt; "
+                        "foam_warp/denoise/weights/default.pt replaces the shipped weights)")
     p.add_argument("--eval", default=None, help="evaluation report folder (its report.md table goes into the card)")
     args = p.parse_args(argv)
     run = Path(args.run)
@@ -77,7 +83,7 @@ def main(argv=None) -> int:
         metrics = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").exists() else {}
         data = merge_manifests([Path(d) for d in args.data or []])
         evaluation = (Path(args.eval) / "report.md").read_text() if args.eval else None
-        out = Path(args.out)
+        out = Path(args.out) if args.out else run / EXPORT_NAME
         out.parent.mkdir(parents=True, exist_ok=True)
         save_checkpoint(out, model, model.config, step=ckpt.get("step", 0), half=True,
                         extra={"metrics": metrics, "data_scenes": (data or {}).get("scenes", [])})

@@ -92,8 +92,10 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
         if "Unsupported global" in str(e):
-            raise CheckpointError(path, "holds objects other than tensors and plain data; refused "
-                                        "(loaded with weights_only=True)") from None
+            what = str(e).split("Unsupported global:", 1)[1].split(" was not")[0].strip(" .").removeprefix("GLOBAL ")
+            raise CheckpointError(path, f"blocked: the file asks to unpickle {what or 'a Python object'}, which "
+                                        "torch.load(weights_only=True) refuses (a checkpoint holds tensors and plain "
+                                        "data only; re-save it with save_checkpoint)") from None
         raise CheckpointError(path, "corrupt checkpoint (not a torch.save archive)") from None
     except (RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile, KeyError, AttributeError,
             TypeError, IndexError) as e:

@@ -1,0 +1,112 @@
+"""Checks and notices before anything is simulated (``python -m foam_warp.run`` calls ``preflight``).
+
+- ``check_output_path``: ``output.dir`` can be created and written, and every path a run
+  writes in it (temporary names included) fits the file system's name and path lengths, so
+  a read-only or overlong output path is refused before frame 1, not after it;
+- ``check_denoiser``: the network denoiser's ``denoiser.checkpoint`` loads (a missing,
+  corrupt, foreign or blocked checkpoint is an error naming that key);
+- ``kernel_cache_is_cold``: most of foam_warp's Warp modules have no compiled binary for the
+  device in Warp's kernel cache, so the first steps will compile them (15-30 s); the run then
+  says so once, on stderr.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .io.atomic import temp_path
+from .scene.errors import SceneError
+
+OUTPUT_KEY = "output.dir"
+INSIDE_MARGIN = 48
+"""Characters allowed beyond ``<name>.topology.usda``'s temporary name for the deepest path
+a run writes inside ``output.dir`` (``frames/.0001.tmp-<hex>.usdc``, ``maps/``, checkpoints)."""
+
+
+def preflight(scene, scene_file, device: str) -> None:
+    """Every check of this module, then the notices (on stderr)."""
+    check_output_path(Path(scene.output.dir), scene.name, scene_file)
+    check_denoiser(scene, scene_file)
+    if scene.denoiser.kind == "network" and device == "cpu":
+        print("note: denoiser.kind network takes seconds per frame on the CPU; --set denoiser.kind=adaptive "
+              "is the fast CPU choice", file=sys.stderr)
+    if kernel_cache_is_cold(device):
+        print("compiling kernels (first run only)...", file=sys.stderr, flush=True)
+
+
+def check_output_path(out_dir: Path, scene_name: str, scene_file) -> None:
+    """SceneError (key ``output.dir``) unless ``out_dir`` can be created and written and the
+    paths a run writes in it fit the file system's limits. Leaves nothing behind."""
+    shown = str(out_dir)
+    absolute = Path(os.path.abspath(out_dir))
+    existing = absolute
+    while not os.path.exists(existing) and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: {existing} is a file, not a folder")
+    name_max = _pathconf(existing, "PC_NAME_MAX", 255)
+    path_max = _pathconf(existing, "PC_PATH_MAX", 4096)
+    for part in absolute.parts[1:]:
+        if len(os.fsencode(part)) > name_max:
+            raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: the name {part[:24]!r}... is {len(os.fsencode(part))} "
+                                                     f"bytes long; this file system allows {name_max}")
+    longest_name = temp_path(f"{scene_name}.topology.usda").name
+    if len(os.fsencode(longest_name)) > name_max:
+        raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: the file names a run writes here ({longest_name}) exceed "
+                                                 f"this file system's {name_max} bytes; shorten the scene name")
+    longest_path = len(os.fsencode(str(absolute))) + 1 + len(os.fsencode(longest_name)) + INSIDE_MARGIN
+    if longest_path >= path_max:
+        raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: too long: the paths a run writes in it reach "
+                                                 f"{longest_path} bytes, beyond this file system's {path_max}")
+    try:  # the real test: permissions, read-only file systems, quotas, whoever runs it
+        os.rmdir(tempfile.mkdtemp(prefix=".foam_warp-probe-", dir=existing))
+    except OSError as e:
+        raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: cannot write in {existing} ({e.strerror or e})") from None
+
+
+def _pathconf(path: Path, name: str, default: int) -> int:
+    try:
+        return int(os.pathconf(path, name))
+    except (OSError, ValueError, AttributeError):
+        return default
+
+
+def check_denoiser(scene, scene_file) -> None:
+    """SceneError (key ``denoiser.checkpoint``) when the network denoiser's checkpoint cannot be used."""
+    if scene.denoiser.kind != "network":
+        return
+    from .denoise.checkpoint import CheckpointError, build_model_from_checkpoint
+
+    try:
+        build_model_from_checkpoint(scene.denoiser.checkpoint)
+    except CheckpointError as e:
+        raise SceneError(scene_file, "denoiser.checkpoint", str(e)) from None
+
+
+def kernel_cache_is_cold(device: str) -> bool:
+    """True when at least half of foam_warp's Warp modules with kernels have no binary for
+    ``device`` in Warp's kernel cache (``wp.config.kernel_cache_dir``), so the run will compile them.
+
+    Uses Warp's module registry and cache naming (``Module.get_module_identifier``); on any
+    change there it answers False (no notice) rather than fail a run."""
+    import warp as wp
+
+    from . import simulation  # noqa: F401  (registers the solver's and the maps' kernel modules)
+    from .foam import system  # noqa: F401
+
+    try:
+        from warp._src.context import user_modules
+
+        dev = wp.get_device(device)
+        modules = [m for name, m in list(user_modules.items()) if name.startswith("foam_warp.") and m.kernels]
+        missing = 0
+        for m in modules:
+            block_dim = 1 if dev.is_cpu else m.options["block_dim"]  # Warp launches CPU kernels with block_dim 1
+            folder = os.path.join(wp.config.kernel_cache_dir, m.get_module_identifier(block_dim))
+            binary = os.path.join(folder, m._get_compile_output_name(dev, block_dim=block_dim))
+            missing += not os.path.exists(binary)
+        return bool(modules) and 2 * missing >= len(modules)
+    except Exception:  # an optimisation of the user's patience, never a reason to fail
+        return False
