@@ -133,9 +133,10 @@ def available_memory(device: str) -> int | None:
         return None
 
 
-def check_memory_fit(scene: Scene, device: str, free: int | None = None) -> MemoryEstimate:
+def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_file=None) -> MemoryEstimate:
     """Raises :class:`DeviceError` when the scene's estimated memory exceeds what ``device``
     has free (``free`` bytes, default :func:`available_memory`); returns the estimate.
+    ``scene_file`` (optional) goes into the message.
 
     The error names the key of the largest part: ``domain.resolution`` for the grid,
     ``fluid.particles_per_cell`` for the water (or ``emitters[i].rate`` when one emitter brings
@@ -156,7 +157,7 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None) -> Memo
         f"the scene needs about {_gib(need.total)} on {device} but only {_gib(free)} is free "
         f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(estimate_particles(scene))} water particles: "
         f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}; "
-        f"{sx}x{sy} maps: {_gib(need.screen)}); lower {key} ({_gib(part)} of it)", key_path=key)
+        f"{sx}x{sy} maps: {_gib(need.screen)}); lower {key} ({_gib(part)} of it)", key_path=key, file=scene_file)
 
 
 def _gib(n: int) -> str:

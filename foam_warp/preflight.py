@@ -1,4 +1,5 @@
-"""Checks and notices before anything is simulated (``python -m foam_warp.run`` calls ``preflight``).
+"""Checks and notices before anything is simulated (``python -m foam_warp.run`` calls
+``preflight`` right after loading the scene and ``announce`` just before building the simulation).
 
 - ``check_output_path``: ``output.dir`` can be created and written, and every path a run
   writes in it (temporary names included) fits the file system's name and path lengths, so
@@ -25,10 +26,14 @@ INSIDE_MARGIN = 48
 a run writes inside ``output.dir`` (``frames/.0001.tmp-<hex>.usdc``, ``maps/``, checkpoints)."""
 
 
-def preflight(scene, scene_file, device: str) -> None:
-    """Every check of this module, then the notices (on stderr)."""
+def preflight(scene, scene_file) -> None:
+    """The checks: the output path (before anything else looks at it), then the denoiser."""
     check_output_path(Path(scene.output.dir), scene.name, scene_file)
     check_denoiser(scene, scene_file)
+
+
+def announce(scene, device: str) -> None:
+    """The notices, on stderr, just before the simulation is built."""
     if scene.denoiser.kind == "network" and device == "cpu":
         print("note: denoiser.kind network takes seconds per frame on the CPU; --set denoiser.kind=adaptive "
               "is the fast CPU choice", file=sys.stderr)

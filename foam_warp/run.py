@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .device import check_memory_fit, resolve_device
-from .preflight import preflight
+from .preflight import announce, preflight
 from .scene.errors import UserError
 from .scene.loader import load_scene
 
@@ -58,10 +58,11 @@ def _run(args) -> int:
 
     wp.config.log_level = wp.LOG_WARNING
     device = resolve_device(args.device)
-    check_memory_fit(scene, device)
+    check_memory_fit(scene, device, scene_file=args.scene)
     out_dir = Path(scene.output.dir)
+    preflight(scene, args.scene)
     _check_output_dir(out_dir, args.overwrite)
-    preflight(scene, args.scene, device)
+    announce(scene, device)
 
     from .simulation import Simulation
 

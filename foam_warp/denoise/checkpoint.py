@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import re
 import zipfile
 from pathlib import Path
 
@@ -91,9 +92,10 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
-        if "Unsupported global" in str(e):
-            what = str(e).split("Unsupported global:", 1)[1].split(" was not")[0].strip(" .").removeprefix("GLOBAL ")
-            raise CheckpointError(path, f"blocked: the file asks to unpickle {what or 'a Python object'}, which "
+        found = re.search(r"GLOBAL ([\w.]+)", str(e))  # torch names the global it refused to import
+        if found:
+            what = found.group(1)
+            raise CheckpointError(path, f"blocked: the file asks to unpickle {what}, which "
                                         "torch.load(weights_only=True) refuses (a checkpoint holds tensors and plain "
                                         "data only; re-save it with save_checkpoint)") from None
         raise CheckpointError(path, "corrupt checkpoint (not a torch.save archive)") from None

@@ -32,13 +32,16 @@ class SceneError(UserError):
 class DeviceError(UserError):
     """The requested device does not exist, or the scene does not fit in its memory.
 
-    ``key_path`` names the scene key to change (e.g. ``domain.resolution``), or is None.
+    ``key_path`` names the scene key to change (e.g. ``domain.resolution``), or is None;
+    ``file`` the scene file, when known.
     """
 
-    def __init__(self, reason: str, key_path: str | None = None):
+    def __init__(self, reason: str, key_path: str | None = None, file=None):
         self.key_path = key_path
         self.reason = reason
-        super().__init__(f"{key_path}: {reason}" if key_path else reason)
+        self.file = None if file is None else str(file)
+        text = f"{key_path}: {reason}" if key_path else reason
+        super().__init__(f"{self.file}: {text}" if self.file else text)
 
 
 def _line(file: str, key_path: str | None, reason: str) -> str:

@@ -96,6 +96,8 @@ def _describe(err: dict) -> tuple[str, str]:
         "bool_type": f"must be true or false (got {got})",
         "string_type": f"must be a string (got {got})",
         "string_too_short": "must not be empty",
+        "string_too_long": f"must be at most {ctx.get('max_length')} characters long (got {got})",
+        "too_long": f"must hold at most {ctx.get('max_length'):,} entries" if ctx.get("max_length") else "too long",
         "string_pattern_mismatch": f"must match {ctx.get('pattern')} (got {got})",
         "literal_error": f"must be one of {ctx.get('expected')} (got {got})",
         "list_type": f"must be a list (got {got})",
