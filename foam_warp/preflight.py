@@ -94,24 +94,35 @@ def kernel_cache_is_cold(device: str) -> bool:
     """True when at least half of foam_warp's Warp modules with kernels have no binary for
     ``device`` in Warp's kernel cache (``wp.config.kernel_cache_dir``), so the run will compile them.
 
-    Uses Warp's module registry and cache naming (``Module.get_module_identifier``); on any
-    change there it answers False (no notice) rather than fail a run."""
+    Uses Warp's module registry and cache naming; on any change there it answers False (no
+    notice) rather than fail a run."""
     import warp as wp
 
     from . import simulation  # noqa: F401  (registers the solver's and the maps' kernel modules)
     from .foam import system  # noqa: F401
 
     try:
-        from warp._src.context import user_modules
-
         dev = wp.get_device(device)
-        modules = [m for name, m in list(user_modules.items()) if name.startswith("foam_warp.") and m.kernels]
-        missing = 0
-        for m in modules:
-            block_dim = 1 if dev.is_cpu else m.options["block_dim"]  # Warp launches CPU kernels with block_dim 1
-            folder = os.path.join(wp.config.kernel_cache_dir, m.get_module_identifier(block_dim))
-            binary = os.path.join(folder, m._get_compile_output_name(dev, block_dim=block_dim))
-            missing += not os.path.exists(binary)
+        modules = foam_warp_modules()
+        missing = sum(not has_cached_binary(m, dev) for m in modules)
         return bool(modules) and 2 * missing >= len(modules)
     except Exception:  # an optimisation of the user's patience, never a reason to fail
         return False
+
+
+def foam_warp_modules() -> list:
+    """The registered Warp modules of foam_warp that hold kernels."""
+    from warp._src.context import user_modules
+
+    return [m for name, m in list(user_modules.items()) if name.startswith("foam_warp.") and m.kernels]
+
+
+def has_cached_binary(module, device) -> bool:
+    """Whether Warp's kernel cache holds ``module``'s binary for ``device``, under the name
+    ``Module.load`` looks for (the block size of a launch without one: 1 on the CPU)."""
+    import warp as wp
+    from warp._src.context import _resolve_launch_block_dim
+
+    block_dim = _resolve_launch_block_dim(device, module.options["block_dim"])
+    folder = os.path.join(wp.config.kernel_cache_dir, module.get_module_identifier(block_dim))
+    return os.path.exists(os.path.join(folder, module._get_compile_output_name(device, block_dim=block_dim)))

@@ -163,3 +163,44 @@ def _mkdir_fails(folder: str) -> bool:
         return False
     except OSError:
         return True
+
+
+COLD_CACHE_PROBE = """
+import warp as wp
+wp.config.quiet = True
+from foam_warp.preflight import foam_warp_modules, has_cached_binary, kernel_cache_is_cold
+print(kernel_cache_is_cold("cpu"))
+import foam_warp.kernels.forces as forces
+module = next(m for m in foam_warp_modules() if m.name == forces.__name__)
+print(has_cached_binary(module, wp.get_device("cpu")))
+wp.load_module(forces, device="cpu")
+print(has_cached_binary(module, wp.get_device("cpu")))
+"""
+
+
+def test_cold_kernel_cache_is_detected(tmp_path):
+    """An empty Warp kernel cache is cold; a module Warp compiled is found under the name checked."""
+    result = subprocess.run([sys.executable, "-c", COLD_CACHE_PROBE], capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "WARP_CACHE_PATH": str(tmp_path / "cache"),
+                                 "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert result.returncode == 0, result.stderr
+    answers = [line for line in result.stdout.splitlines() if line in ("True", "False")]
+    assert answers == ["True", "False", "True"], result.stdout
+
+
+def test_compiling_notice_once_on_stderr(monkeypatch, capsys):
+    from foam_warp import preflight
+
+    scene = load_scene(Path(__file__).parents[1] / "scenes" / "dam_break.yaml")
+    monkeypatch.setattr(preflight, "kernel_cache_is_cold", lambda device: True)
+    preflight.announce(scene, "cpu")
+    captured = capsys.readouterr()
+    assert captured.err == "compiling kernels (first run only)...\n" and captured.out == ""
+    monkeypatch.setattr(preflight, "kernel_cache_is_cold", lambda device: False)
+    preflight.announce(scene, "cpu")
+    assert capsys.readouterr().err == ""
+    network = load_scene(Path(__file__).parents[1] / "scenes" / "two_boxes.yaml")
+    preflight.announce(network, "cpu")
+    assert "--set denoiser.kind=adaptive" in capsys.readouterr().err
+    preflight.announce(network, "cuda:0")
+    assert capsys.readouterr().err == ""
