@@ -105,7 +105,7 @@ def test_oversized_scene_file_is_refused_unread(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert run.main(["tiny.yaml", "--device", "cpu"]) == 2
     err = capsys.readouterr().err
-    assert err == f"error: tiny.yaml: is larger than 4 MiB; a scene file holds at most {MAX_SCENE_BYTES:,} bytes\n"
+    assert err == f"error: tiny.yaml: is larger than 1 MiB; a scene file holds at most {MAX_SCENE_BYTES:,} bytes\n"
 
 
 def test_memory_check_counts_the_maps(tmp_path, monkeypatch, capsys):

@@ -77,7 +77,7 @@ MAX_SPLAT_RADIUS_CELLS = 8
 """screen.particle_radius is at most this many cells: every particle splats a disc of nodes."""
 MAX_LIST = 1024
 """Most entries of fluid.blocks, solids, emitters and forces (keyframes: MAX_KEYFRAMES)."""
-MAX_KEYFRAMES = 100_000
+MAX_KEYFRAMES = 10_000
 MAX_TEXT = 4096
 """Longest string (a path: Linux's PATH_MAX)."""
 MAX_NAME = 100

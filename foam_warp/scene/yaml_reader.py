@@ -8,9 +8,10 @@ their line numbers.
 
 Hostile files are rejected before anything is built from them: a scene file holds at most
 ``MAX_SCENE_BYTES``, nests at most ``MAX_DEPTH`` levels (checked while the node tree is
-composed, so a 20,000-deep ``[[[[...`` stops at level ``MAX_DEPTH + 1``) and, with every
-alias expanded, holds at most ``MAX_VALUES`` values (counted on the node graph, each shared
-node once, so an alias bomb is measured without being expanded). Recursive aliases are
+composed, so a 20,000-deep ``[[[[...`` stops at level ``MAX_DEPTH + 1``) and holds at most
+``MAX_VALUES`` values, counted while composing (aliases included, so composing stops early) and
+again with every alias expanded (on the node graph, each shared node once, so an alias bomb is
+measured without being expanded). Recursive aliases are
 refused. All of this happens before the Python objects are constructed and validated.
 """
 from __future__ import annotations
@@ -21,12 +22,14 @@ import yaml
 
 from .errors import SceneError, format_key_path
 
-MAX_SCENE_BYTES = 4 * 2**20
-"""Largest scene file (and ``--set`` value): 4 MiB, some 30,000 keyframes."""
+MAX_SCENE_BYTES = 2**20
+"""Largest scene file (and ``--set`` value): 1 MiB. PyYAML's pure-Python reader takes about a
+second per MiB, or per 50,000 values."""
 MAX_DEPTH = 32
 """Deepest nesting of mappings and lists; a scene needs 6 (solids[0].motion.keyframes[0].position[0])."""
-MAX_VALUES = 200_000
-"""Most values (scalars, lists and mappings, keys included) after alias expansion."""
+MAX_VALUES = 50_000
+"""Most values (scalars, lists and mappings, keys included), as written and after alias
+expansion; a scene needs a few hundred (7,000 keyframes would reach it)."""
 
 
 class SceneLoader(yaml.SafeLoader):
@@ -37,6 +40,7 @@ class SceneLoader(yaml.SafeLoader):
     def __init__(self, stream):
         super().__init__(stream)
         self._path: list = []
+        self._composed = 0
 
     def compose_node(self, parent, index):
         if parent is None:
@@ -52,6 +56,9 @@ class SceneLoader(yaml.SafeLoader):
         try:
             if len(self._path) > MAX_DEPTH:
                 raise _TooLarge(tuple(self._path), f"nested deeper than {MAX_DEPTH} levels")
+            self._composed += 1
+            if self._composed > MAX_VALUES:
+                raise _TooLarge(tuple(self._path[:1]), f"the file holds more than {MAX_VALUES:,} values")
             return super().compose_node(parent, index)
         finally:
             if part is not None:
