@@ -204,3 +204,25 @@ def test_compiling_notice_once_on_stderr(monkeypatch, capsys):
     assert "--set denoiser.kind=adaptive" in capsys.readouterr().err
     preflight.announce(network, "cuda:0")
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("text, words", [
+    ("seed: " + "1" * 5000 + "\n", "cannot read"),            # beyond Python's int-string limit
+    ("seed: !!timestamp 2001-13-45\n", "as timestamp (month must be in 1..12)"),
+    ("seed: !!float abc\n", "as float"),
+    ("seed: !!int abc\n", "as int"),
+    ("seed: !!bool abc\n", "as bool"),
+    ("name: !!python/object:os.system x\n", "could not determine a constructor"),
+    ("1: 2\n", "a key must be a name"),
+    ("? [a, b]\n: 1\n", "a key must be a name"),
+    ("a: &x 1\nb: &x 2\n", "duplicate anchor"),
+    ('output: {dir: "\\ud800"}\n', "output.dir: must be valid Unicode text"),
+])
+def test_odd_yaml_is_a_scene_error(tmp_path, text, words):
+    from foam_warp.scene.errors import SceneError
+
+    scene = TINY.replace("name: tiny\n", text) if text.startswith("name:") else TINY + text
+    (tmp_path / "odd.yaml").write_text(scene)
+    with pytest.raises(SceneError) as info:
+        load_scene(tmp_path / "odd.yaml")
+    assert words in str(info.value).splitlines()[0], str(info.value)

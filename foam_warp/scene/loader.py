@@ -95,6 +95,7 @@ def _describe(err: dict) -> tuple[str, str]:
         "int_type": f"must be an integer (got {got})",
         "bool_type": f"must be true or false (got {got})",
         "string_type": f"must be a string (got {got})",
+        "string_unicode": f"must be valid Unicode text (got {got})",
         "string_too_short": "must not be empty",
         "string_too_long": f"must be at most {ctx.get('max_length')} characters long (got {got})",
         "too_long": f"must hold at most {ctx.get('max_length'):,} entries" if ctx.get("max_length") else "too long",

@@ -64,6 +64,16 @@ class SceneLoader(yaml.SafeLoader):
             if part is not None:
                 self._path.pop()
 
+    def construct_object(self, node, deep=False):
+        try:
+            return super().construct_object(node, deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, KeyError, AttributeError, OverflowError) as e:  # e.g. !!int abc, a 5,000-digit int
+            reason = str(e).split(";")[0] if str(e) else type(e).__name__
+            raise yaml.constructor.ConstructorError(None, None, f"cannot read {node.value!r:.40} as {node.tag.rsplit(':', 1)[-1]} "
+                                                    f"({reason})", node.start_mark) from None
+
 
 class _TooLarge(Exception):
     def __init__(self, path: tuple, reason: str):
@@ -110,7 +120,8 @@ def parse_yaml(text: str, file) -> object:
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise SceneError(file, None, f"{where}{e.problem or e.context}") from None
+        what = f"{e.context}: {e.problem}" if e.context and e.problem else e.problem or e.context
+        raise SceneError(file, None, f"{where}{what}") from None
     except yaml.YAMLError as e:
         raise SceneError(file, None, "invalid YAML: " + " ".join(str(e).split())) from None
     finally:
@@ -177,6 +188,10 @@ def _reject_duplicates(node: yaml.Node, loc: tuple, file, seen_nodes: set) -> No
                 continue
             key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
             line = key_node.start_mark.line + 1
+            if key_node.tag != "tag:yaml.org,2002:str":
+                shown = key_node.value if isinstance(key_node, yaml.ScalarNode) else "a list or mapping"
+                raise SceneError(file, format_key_path(loc) or None, f"line {line}: a key must be a name, not "
+                                                                    f"{shown!r:.40} ({key_node.tag.rsplit(':', 1)[-1]})")
             if (key_node.tag, key) in first_line:
                 raise SceneError(file, format_key_path((*loc, key)),
                                  f"duplicate key on line {line} (first on line {first_line[key_node.tag, key]})")
