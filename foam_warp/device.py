@@ -37,6 +37,8 @@ offset: 272 bytes) and the per-cell count and offset (8)."""
 NETWORK_BYTES_PER_NODE = 2048
 """The network denoiser's peak working memory: measured 1.8-2.0 KB a node for the compact
 preset in float32 on the CPU (512x384 and 1024x768 maps); bfloat16 on CUDA needs less."""
+MAX_PARTICLES = 2**31 - 1
+"""Most water (and foam) particles: counts and indices are int32 on the device."""
 MAX_ESTIMATE = 2**70
 """Estimates are capped here (far beyond any device) so that no scene overflows them."""
 
@@ -142,20 +144,24 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_f
     ``fluid.particles_per_cell`` for the water (or ``emitters[i].rate`` when one emitter brings
     most of it), ``foam.max_particles`` for the foam and ``screen.resolution`` for the maps."""
     need = estimate_memory(scene)
-    free = available_memory(device) if free is None else free
-    if free is None or need.total <= free:
-        return need
     sources = _particles_by_source(scene)
     water_key = max(sources, key=sources.get)
     if water_key == "fluid.blocks" or sources[water_key] * 2 < sum(sources.values()):
         water_key = "fluid.particles_per_cell"
+    water = estimate_particles(scene)
+    if water > MAX_PARTICLES:
+        raise DeviceError(f"the scene would hold {_num(water)} water particles, more than the {MAX_PARTICLES:,} "
+                          "a run can index (32-bit counts)", key_path=water_key, file=scene_file)
+    free = available_memory(device) if free is None else free
+    if free is None or need.total <= free:
+        return need
     part, key = max([(need.grid, "domain.resolution"), (need.water, water_key),
                      (need.foam, "foam.max_particles"), (need.screen, "screen.resolution")])
     nx, ny, nz = scene.grid().shape
     sx, sy = scene.screen.resolution
     raise DeviceError(
         f"the scene needs about {_gib(need.total)} on {device} but only {_gib(free)} is free "
-        f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(estimate_particles(scene))} water particles: "
+        f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(water)} water particles: "
         f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}; "
         f"{sx}x{sy} maps: {_gib(need.screen)}); lower {key} ({_gib(part)} of it)", key_path=key, file=scene_file)
 

@@ -79,3 +79,12 @@ def test_emitter_rate_named_when_it_brings_the_water():
     with pytest.raises(DeviceError) as info:
         check_memory_fit(scene, "cpu", free=2**30)
     assert info.value.key_path == "emitters[0].rate"
+
+
+def test_particle_count_fits_32_bit_indices():
+    scene = _scene(resolution=1024)
+    scene.fluid.particles_per_cell = 64
+    scene.fluid.blocks[0].upper = (1.0, 0.5, 0.5)
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(scene, "cpu", free=2**80)
+    assert info.value.key_path == "fluid.particles_per_cell" and "32-bit" in str(info.value)
