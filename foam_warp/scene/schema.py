@@ -138,9 +138,9 @@ class TimeConfig(_Model):
     """Time stepping and output frames."""
 
     dt: float = Field(1.0 / 60.0, gt=0, description="step length (s); each step is split into CFL-limited substeps; at most one frame")
-    fps: float = Field(30.0, ge=1e-3, le=1000, description="output frames per second")
+    fps: float = Field(30.0, ge=1e-3, le=10_000, description="output frames per second")
     frames: int = Field(48, ge=1, le=MAX_FRAMES, description="number of output frames")
-    cfl: float = Field(1.0, gt=0, description="CFL number: a substep moves the fastest particle at most cfl cells")
+    cfl: float = Field(1.0, ge=0.01, le=100, description="CFL number: a substep moves the fastest particle at most cfl cells")
 
     @model_validator(mode="after")
     def _step_within_frame(self):
