@@ -374,3 +374,13 @@ def test_scene_from_dict_errors_name_the_source():
         validate_scene({"name": "x"})
     assert str(info.value) == "<scene>: domain: required key is missing"
     assert isinstance(validate_scene({"name": "x", "domain": {"upper": [1, 1, 1]}}), Scene)
+
+
+def test_show_value_stays_short_for_huge_values():
+    from foam_warp.scene.errors import show_value
+
+    shared = list(range(1000))
+    huge = [shared] * 10**6  # a million references: rendering must stop after a few
+    text = show_value(huge)
+    assert len(text) <= 60 and text.startswith("[[0, 1, 2")
+    assert show_value("x" * 10**7) == "'" + "x" * 56 + "..."

@@ -59,7 +59,7 @@ def read_obj(path) -> ObjMesh:
         with open(path, "rb") as f:
             raw = f.read(MAX_OBJ_BYTES + 1)
     except FileNotFoundError:
-        raise ObjError(path, 0, "file not found") from None
+        raise ObjError(path, 0, "cannot read: file not found") from None
     except (OSError, ValueError) as err:
         raise ObjError(path, 0, f"cannot read: {getattr(err, 'strerror', None) or err}") from None
     if len(raw) > MAX_OBJ_BYTES:
