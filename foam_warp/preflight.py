@@ -44,7 +44,7 @@ def announce(scene, device: str) -> None:
 def check_output_path(out_dir: Path, scene_name: str, scene_file) -> None:
     """SceneError (key ``output.dir``) unless ``out_dir`` can be created and written and the
     paths a run writes in it fit the file system's limits. Leaves nothing behind."""
-    shown = str(out_dir)
+    shown = str(out_dir) if len(str(out_dir)) <= 80 else f"{str(out_dir)[:40]}...{str(out_dir)[-24:]}"
     absolute = Path(os.path.abspath(out_dir))
     existing = absolute
     while not os.path.exists(existing) and existing != existing.parent:
