@@ -43,7 +43,9 @@ def announce(scene, device: str) -> None:
 
 def check_output_path(out_dir: Path, scene_name: str, scene_file) -> None:
     """SceneError (key ``output.dir``) unless ``out_dir`` can be created and written and the
-    paths a run writes in it fit the file system's limits. Leaves nothing behind."""
+    paths a run writes in it fit the file system's limits. Writability is tested by making and
+    removing a folder in ``out_dir`` or its nearest existing parent, except in a folder that
+    already holds files, which is only asked (``os.access``). Leaves nothing behind."""
     shown = str(out_dir) if len(str(out_dir)) <= 80 else f"{str(out_dir)[:40]}...{str(out_dir)[-24:]}"
     absolute = Path(os.path.abspath(out_dir))
     existing = absolute
@@ -65,6 +67,12 @@ def check_output_path(out_dir: Path, scene_name: str, scene_file) -> None:
     if longest_path >= path_max:
         raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: too long: the paths a run writes in it reach "
                                                  f"{longest_path} bytes, beyond this file system's {path_max}")
+    if existing == absolute and any(os.scandir(existing)):
+        # A folder with files in it is left alone (only --overwrite may touch it): ask, do not probe.
+        if not os.access(existing, os.W_OK | os.X_OK):
+            raise SceneError(scene_file, OUTPUT_KEY, f"{shown}: cannot write in {existing} (permission denied "
+                                                     "or a read-only file system)")
+        return
     try:  # the real test: permissions, read-only file systems, quotas, whoever runs it
         os.rmdir(tempfile.mkdtemp(prefix=".foam_warp-probe-", dir=existing))
     except OSError as e:

@@ -226,3 +226,16 @@ def test_odd_yaml_is_a_scene_error(tmp_path, text, words):
     with pytest.raises(SceneError) as info:
         load_scene(tmp_path / "odd.yaml")
     assert words in str(info.value).splitlines()[0], str(info.value)
+
+
+def test_output_check_leaves_a_full_folder_alone(tmp_path):
+    from foam_warp.preflight import check_output_path
+
+    full = tmp_path / "results"
+    full.mkdir()
+    (full / "keep.txt").write_text("precious")
+    os.utime(full, ns=(1, 1))
+    check_output_path(full, "tiny", "tiny.yaml")
+    assert full.stat().st_mtime_ns == 1 and sorted(p.name for p in full.iterdir()) == ["keep.txt"]
+    check_output_path(tmp_path / "new" / "deeper", "tiny", "tiny.yaml")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # the probe is gone
