@@ -149,11 +149,11 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_f
     if water_key == "fluid.blocks" or sources[water_key] * 2 < sum(sources.values()):
         water_key = "fluid.particles_per_cell"
     water = estimate_particles(scene)
-    if water > MAX_PARTICLES:
-        raise DeviceError(f"the scene would hold {_num(water)} water particles, more than the {MAX_PARTICLES:,} "
-                          "a run can index (32-bit counts)", key_path=water_key, file=scene_file)
     free = available_memory(device) if free is None else free
     if free is None or need.total <= free:
+        if water > MAX_PARTICLES:
+            raise DeviceError(f"the scene would hold {_num(water)} water particles, more than the {MAX_PARTICLES:,} "
+                              "a run can index (32-bit counts)", key_path=water_key, file=scene_file)
         return need
     part, key = max([(need.grid, "domain.resolution"), (need.water, water_key),
                      (need.foam, "foam.max_particles"), (need.screen, "screen.resolution")])
