@@ -48,7 +48,7 @@ def bench_usd_frame(n_water: int, n_foam: int, repeats: int = 5, warmup: int = 1
     camera = {"focal_length": 24.0, "horizontal_aperture": 20.955, "vertical_aperture": 15.716,
               "clipping_range": (0.05, 20.0), "transform": np.eye(4)}
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        writer = UsdWriter(tmp, "bench", fps=30.0, start_frame=0, end_frame=warmup + repeats, camera=camera,
+        writer = UsdWriter(tmp, "bench", fps=30.0, start_frame=0, camera=camera,
                            solids=[box], foam_kinds=["spray", "surface_foam", "bubble"],
                            water_radius=0.005, foam_radius=0.002)
         times = []

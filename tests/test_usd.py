@@ -63,8 +63,8 @@ def frame_data(frame):
     return water, foam
 
 
-def make_writer(out, resume=False, start=1, end=3):
-    return UsdWriter(out, "scene", fps=FPS, start_frame=start, end_frame=end, camera=camera_params(),
+def make_writer(out, resume=False, start=1):
+    return UsdWriter(out, "scene", fps=FPS, start_frame=start, camera=camera_params(),
                      solids=[box_solid()], foam_kinds=KINDS, water_radius=WATER_R, foam_radius=FOAM_R,
                      resume=resume)
 
@@ -348,12 +348,16 @@ def test_killed_during_frame_write_loses_only_that_frame(tmp_path):
 
 
 def test_frames_out_of_order_and_rewritten(tmp_path):
-    with make_writer(tmp_path, start=1, end=2) as w:
-        write(w, [3, 1])
+    with make_writer(tmp_path, start=1) as w:
+        write(w, [3])
+        assert open_stage(tmp_path).GetEndTimeCode() == 1.0   # frames 1, 2 missing: nothing named
+        assert open_stage(tmp_path).GetPrimAtPath("/World/Water").GetAttribute("ids").GetTimeSamples() == []
+        write(w, [1])
+        assert open_stage(tmp_path).GetEndTimeCode() == 1.0   # frame 2 missing: the root stops at 1
         write(w, [1])        # rewriting a frame replaces it
         write(w, [2])
     stage = open_stage(tmp_path)
-    assert stage.GetEndTimeCode() == 3.0      # the range grows to cover every written frame
+    assert stage.GetEndTimeCode() == 3.0      # 1..3 complete: the root ends at the last of them
     assert stage.GetPrimAtPath("/World/Foam").GetAttribute("ids").GetTimeSamples() == [1.0, 2.0, 3.0]
     for frame in COUNTS:
         check_frame(stage, frame)
@@ -381,15 +385,15 @@ def test_bad_inputs_are_refused(tmp_path):
         w.write_frame(1, water, foam, [solid_matrix(1)])
     no_pose = {k: v for k, v in camera_params().items() if k != "camera_to_world"}
     with pytest.raises(ValueError, match="camera_to_world"):
-        UsdWriter(tmp_path / "x", "s", FPS, 1, 2, no_pose, [], KINDS, WATER_R, FOAM_R)
+        UsdWriter(tmp_path / "x", "s", FPS, 1, no_pose, [], KINDS, WATER_R, FOAM_R)
     with pytest.raises(ValueError, match="usd_matrix"):
-        UsdWriter(tmp_path / "x", "s", FPS, 1, 2, dict(no_pose, camera_to_world=np.eye(4)), [], KINDS,
+        UsdWriter(tmp_path / "x", "s", FPS, 1, dict(no_pose, camera_to_world=np.eye(4)), [], KINDS,
                   WATER_R, FOAM_R)
     assert not (tmp_path / "x").exists()      # refused before any file was made
 
 
 def test_scales_per_axis_and_empty_foam_dict(tmp_path):
-    w = make_writer(tmp_path, start=0, end=1)
+    w = make_writer(tmp_path, start=0)
     water, _ = frame_data(1)
     m = 4
     scales3 = np.array([[1, 2, 3]] * m, np.float32) * 0.5
@@ -430,7 +434,7 @@ def test_camera_looks_through_the_projection_of_the_maps(tmp_path):
     alias["transform"] = cam.usd_camera_params()["camera_to_world"]
     for params in (cam.usd_camera_params(), alias):
         out = tmp_path / str(len(params))
-        UsdWriter(out, "scene", FPS, 1, 1, params, [], KINDS, WATER_R, FOAM_R).close()
+        UsdWriter(out, "scene", FPS, 1, params, [], KINDS, WATER_R, FOAM_R).close()
         stage = open_stage(out)
         frustum = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetCamera(1).frustum
         usd_p = np.asarray(frustum.ComputeViewMatrix() * frustum.ComputeProjectionMatrix()).T

@@ -3,9 +3,11 @@
 Layout written under ``out_dir`` (DESIGN.md section 5 and the USD traps of section 7)::
 
     <name>.usda             root: stage metadata (upAxis Y, metersPerUnit 1, defaultPrim
-                            /World, timeCodesPerSecond = framesPerSecond = fps, start/end),
-                            sublayers the topology, and carries the value-clip metadata
-                            on /World (assetPaths, primPath, active, times, manifest)
+                            /World, timeCodesPerSecond = framesPerSecond = fps, start time
+                            = the first frame, end time = the last complete frame),
+                            sublayers the topology, and carries value-clip template
+                            metadata on /World (templateAssetPath ./frames/####.usdc,
+                            templateStartTime/EndTime/Stride, primPath, manifest)
     <name>.topology.usda    every prim, every relationship, every static value: /World,
                             /World/Water and /World/Foam (PointInstancers with their sphere
                             prototypes under a Scope), /World/Solids/<name> (Meshes),
@@ -22,11 +24,15 @@ cache at its first frame; and stage metadata on any layer but the root is ignore
 then assumes centimetres and 24 fps). With a per-frame particle count USD interpolates
 nothing between samples, so velocities (for motion blur) and ids (for tracking) are written.
 
+Constant size: the root names its clips by a template (frame k is ``frames/k.usdc``,
+zero-padded to 4 digits), so rewriting it costs the same at frame 10 and at frame 10000.
+
 Crash safety: every file is written under a temporary name and renamed
-(:mod:`foam_warp.io.atomic`). A frame's clip is renamed into place first, then the root is
-rewritten to list it, so after every frame the root is a complete, valid stage. A killed
-run loses at most the frame being written; ``resume=True`` picks up the frames already in
-``frames/`` and continues.
+(:mod:`foam_warp.io.atomic`). A frame's clip is renamed into place first, then the root's
+end time moves to it, so after every frame the root is a complete, valid stage that ends
+at the last complete frame (frames ``start..end`` all exist: a frame written out of order
+waits until the frames before it are there). A killed run loses at most the frames being
+written; ``resume=True`` picks up the contiguous frames already in ``frames/`` and continues.
 
 Matrices (solid transforms, the camera) are 4x4 numpy-style world matrices acting on
 column vectors, ``x_world = M @ (x, 1)``, translation in ``M[:3, 3]`` and last row
@@ -48,6 +54,7 @@ from .atomic import atomic_output_path, remove_stale_temps
 
 FRAMES_DIR = "frames"
 CLIP_MANIFEST = "manifest.usda"
+CLIP_TEMPLATE = "####.usdc"   # USD pads the frame number to the count of '#': frame_file_name
 WORLD = Sdf.Path("/World")
 WATER = WORLD.AppendChild("Water")
 FOAM = WORLD.AppendChild("Foam")
@@ -179,16 +186,15 @@ class UsdWriter:
     ``solids``: dicts ``{name, points (N, 3) local m, face_vertex_counts, face_vertex_indices}``.
     ``foam_kinds``: prototype names in kind order (foam ``kinds`` index this list).
     ``water_radius``, ``foam_radius``: sphere prototype radii in m.
-    ``resume``: keep the frames already in ``frames/`` and continue; otherwise they are removed.
+    ``resume``: keep the frames ``start_frame, start_frame + 1, ...`` already in ``frames/``
+    and continue after them; otherwise the frame layers there are removed.
     """
 
-    def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int, end_frame: int,
+    def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int,
                  camera: dict, solids: list[dict], foam_kinds: list[str], water_radius: float,
                  foam_radius: float, resume: bool = False):
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
-        if int(end_frame) < int(start_frame):
-            raise ValueError(f"end_frame {end_frame} is before start_frame {start_frame}")
         for label, r in (("water_radius", water_radius), ("foam_radius", foam_radius)):
             if not (np.isfinite(r) and r > 0):
                 raise ValueError(f"{label} must be positive, got {r}")
@@ -198,7 +204,6 @@ class UsdWriter:
         self.name = str(name)
         self.fps = float(fps)
         self.start_frame = int(start_frame)
-        self.end_frame = int(end_frame)
         self.water_radius = float(water_radius)
         self.foam_radius = float(foam_radius)
         taken: set[str] = set()
@@ -209,7 +214,8 @@ class UsdWriter:
         self.topology_path = self.out_dir / f"{self.name}.topology.usda"
         self.frames_dir = self.out_dir / FRAMES_DIR
         self.closed = False
-        self.frames: dict[int, str] = {}
+        self.last_complete = self.start_frame - 1   # frames start_frame..last_complete are on disk
+        self._pending: set[int] = set()              # written beyond a gap
 
         self._camera = self._check_camera(camera)
         topology = self._topology_stage(solids)     # validates every input before touching a file
@@ -217,20 +223,23 @@ class UsdWriter:
         self.frames_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(self.out_dir)
         remove_stale_temps(self.frames_dir)
-        self.frames = scan_frames(self.frames_dir)
-        stale = [] if resume else list(self.frames.values())
-        if not resume:
-            self.frames = {}
+        found = scan_frames(self.frames_dir)
+        if resume:
+            while self.last_complete + 1 in found:
+                self.last_complete += 1
+            stale = [name for f, name in found.items() if f > self.last_complete]
+        else:
+            stale = list(found.values())
         self._export(topology.GetRootLayer(), self.topology_path)
         self._write_clip_manifest()
         self._write_root()
-        for file_name in stale:   # after the new root stopped listing them
+        for file_name in stale:   # after the new root stopped naming them
             (self.frames_dir / file_name).unlink()
 
     @property
     def frames_written(self) -> list[int]:
-        """Frame numbers the root lists, ascending."""
-        return list(self.frames)
+        """Frame numbers the root names (``start_frame..last_complete``), ascending."""
+        return list(range(self.start_frame, self.last_complete + 1))
 
     @staticmethod
     def _check_camera(camera: dict) -> dict:
@@ -267,13 +276,8 @@ class UsdWriter:
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
         layer.defaultPrim = WORLD.name
         self._set_time_metadata(layer)
-        layer.startTimeCode, layer.endTimeCode = self._time_range()
-
-    def _time_range(self) -> tuple[int, int]:
-        lo, hi = self.start_frame, self.end_frame
-        if self.frames:
-            lo, hi = min(lo, next(iter(self.frames))), max(hi, next(reversed(self.frames)))
-        return lo, hi
+        layer.startTimeCode = self.start_frame
+        layer.endTimeCode = max(self.start_frame, self.last_complete)
 
     @staticmethod
     def _export(layer: Sdf.Layer, path: Path) -> None:
@@ -370,19 +374,40 @@ class UsdWriter:
         self._set_stage_metadata(layer)
         layer.subLayerPaths.append(f"./{self.topology_path.name}")
         world = self._over(layer, WORLD)
-        if self.frames:
-            frames = list(self.frames)
+        if self.last_complete >= self.start_frame:
             world.SetInfo("clips", {"default": {
-                "assetPaths": Sdf.AssetPathArray([Sdf.AssetPath(f"./{FRAMES_DIR}/{f}") for f in self.frames.values()]),
+                "templateAssetPath": f"./{FRAMES_DIR}/{CLIP_TEMPLATE}",
+                "templateStartTime": float(self.start_frame),
+                "templateEndTime": float(self.last_complete),
+                "templateStride": 1.0,
                 "primPath": WORLD.pathString,
-                "active": Vt.Vec2dArray([Gf.Vec2d(f, i) for i, f in enumerate(frames)]),
-                "times": Vt.Vec2dArray([Gf.Vec2d(f, f) for f in frames]),
                 "manifestAssetPath": Sdf.AssetPath(f"./{FRAMES_DIR}/{CLIP_MANIFEST}"),
             }})
         self._export(layer, self.root_path)
 
     def write_frame(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
-        """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc`` and relists the root.
+        """Writes frame ``frame``'s layer (:meth:`write_layer`), then :meth:`publish`-es it."""
+        self.write_layer(frame, water, foam, solid_transforms)
+        self.publish(frame)
+
+    def publish(self, frame: int) -> None:
+        """Marks ``frame``'s layer complete; the root's end time moves over every frame now
+        contiguous with the first (the root is rewritten only when it moves)."""
+        frame = int(frame)
+        if frame <= self.last_complete:
+            return
+        self._pending.add(frame)
+        last = self.last_complete
+        while last + 1 in self._pending:
+            last += 1
+            self._pending.discard(last)
+        if last != self.last_complete:
+            self.last_complete = last
+            self._write_root()
+
+    def write_layer(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
+        """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc``; the root does not
+        name it until :meth:`publish`.
 
         ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64.
         ``foam``: positions (M, 3), velocities (M, 3), ids (M,) int64, kinds (M,) int32 indexing
@@ -393,8 +418,8 @@ class UsdWriter:
         if self.closed:
             raise RuntimeError(f"UsdWriter for {self.root_path} is closed")
         frame = int(frame)
-        if frame < 0:
-            raise ValueError(f"frame must be >= 0, got {frame}")
+        if frame < self.start_frame:
+            raise ValueError(f"frame must be >= start_frame {self.start_frame}, got {frame}")
         if len(solid_transforms) != len(self.solid_names):
             raise ValueError(f"expected {len(self.solid_names)} solid transforms, got {len(solid_transforms)}")
         layer = Sdf.Layer.CreateAnonymous(".usdc")
@@ -434,11 +459,7 @@ class UsdWriter:
             self._samples(layer, SOLIDS.AppendChild(prim_name), t,
                           {TRANSFORM_OP: usd_matrix(m4, f"solid '{prim_name}' transform")})
 
-        file_name = frame_file_name(frame)
-        self._export(layer, self.frames_dir / file_name)
-        self.frames[frame] = file_name
-        self.frames = dict(sorted(self.frames.items()))
-        self._write_root()
+        self._export(layer, self.frames_dir / frame_file_name(frame))
 
     def _samples(self, layer: Sdf.Layer, path: Sdf.Path, t: float, values: dict[str, Any]) -> None:
         spec = self._over(layer, path)
@@ -447,10 +468,8 @@ class UsdWriter:
             layer.SetTimeSample(path.AppendProperty(attr_name), t, value)
 
     def close(self) -> None:
-        """Rewrites the root a last time and refuses further frames (idempotent)."""
-        if not self.closed:
-            self._write_root()
-            self.closed = True
+        """Refuses further frames (idempotent); the root already ends at the last complete frame."""
+        self.closed = True
 
     def __enter__(self) -> "UsdWriter":
         return self
