@@ -1,15 +1,19 @@
-"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite]``.
+"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite | --resume]``.
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
-memory and output folders that would be overwritten, then runs the simulation with a
-progress bar. Mistakes in the input print ``error: <message>`` and exit with code 2; an
-interrupt (Ctrl-C) exits with code 130.
+memory and output folders it may not write into (``foam_warp.io.outdir``), then runs the
+simulation with a progress bar. Exit codes: 0 done; 2 a mistake in the input (``error:
+<message>``, one line); 3 the simulation blew up (one line naming the frame and the quantity;
+the cache ends at the frame before); 130 interrupted (Ctrl-C) and 143 terminated (SIGTERM),
+both after writing every frame already simulated.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import warnings
 from pathlib import Path
 
 from .device import check_memory_fit, resolve_device
@@ -17,7 +21,21 @@ from .scene.errors import UserError
 from .scene.loader import load_scene
 
 EXIT_USER_ERROR = 2
+EXIT_BLOW_UP = 3
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C (the frames already simulated are written)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,20 +47,35 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", help="output folder (overrides output.dir)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scene key, e.g. --set domain.resolution=64 --set solids[0].motion.angular_velocity=3")
-    parser.add_argument("--overwrite", action="store_true", help="replace the contents of an existing output folder")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an earlier run in the output folder (only the files it wrote)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in the output folder from its last checkpoint (same scene)")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .guard import BlowUp
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    warnings.showwarning = _show_warning
     try:
         return _run(args)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except BlowUp as e:
+        print(f"error: blow-up: {e}", file=sys.stderr)
+        return EXIT_BLOW_UP
+    except Terminated:
+        print("terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run(args) -> int:
@@ -59,14 +92,16 @@ def _run(args) -> int:
     device = resolve_device(args.device)
     check_memory_fit(scene, device)
     out_dir = Path(scene.output.dir)
-    _check_output_dir(out_dir, args.overwrite)
+    from .io.outdir import prepare
+
+    resume_frame = prepare(scene, overwrite=args.overwrite, resume=args.resume)
 
     from .simulation import Simulation
 
-    sim = Simulation(scene, scene_path=Path(args.scene), device=device, overwrite=args.overwrite)
+    sim = Simulation(scene, scene_path=Path(args.scene), device=device, resume_frame=resume_frame)
     from tqdm import tqdm
 
-    with tqdm(total=scene.time.frames, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:
+    with tqdm(total=scene.time.frames, initial=sim.frame, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:
         def progress(stats: dict) -> None:
             bar.set_postfix_str(
                 f"frame {stats['frame']}, {stats['ms_per_step']:.1f} ms/step, {stats['particles']:,} particles, "
@@ -76,15 +111,6 @@ def _run(args) -> int:
         sim.run(progress=progress)
     print(f"wrote {out_dir}")
     return 0
-
-
-def _check_output_dir(out_dir: Path, overwrite: bool) -> None:
-    """Refuses an output path that is a file, or a non-empty folder unless ``overwrite``."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"output.dir: {out_dir} exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise UserError(f"output.dir: {out_dir} exists and is not empty; pass --overwrite to replace its contents "
-                        "or --out to write elsewhere")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@
 the writers. It reads as the algorithm: every step the water moves (steps 1-4) and the
 foam is advected (step 12); every output frame (or every step with ``foam.every_step``)
 the water is projected, denoised, its curvature taken and foam emitted (steps 5-11);
-every output frame the frame is written (step 13).
+every output frame the blow-up guard checks the state (``foam_warp.guard``) and the frame
+is handed to the writer thread (step 13, ``foam_warp.io.frame_output``), every
+``output.checkpoint_every`` frames with a checkpoint (``foam_warp.checkpoint``).
 """
 from __future__ import annotations
 
@@ -15,12 +17,10 @@ from typing import Callable, Iterator
 import numpy as np
 import warp as wp
 
+from .guard import BlowUpGuard
 from .screen.camera import Camera
 from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
-
-FOAM_KINDS = ["spray", "surface_foam", "bubble"]
-
 
 class StageClock:
     """Wall-clock milliseconds per named stage, synchronising the device around each stage.
@@ -61,10 +61,12 @@ class Simulation:
     """A scene, built on one device, advanced frame by frame and written to ``output.dir``.
 
     ``write_outputs=False`` runs the same stages without writing files (training data).
+    ``resume_frame``: continue the run in ``output.dir`` from its checkpoint of that frame
+    (``foam_warp.io.outdir.prepare`` finds it and checks the scene).
     """
 
     def __init__(self, scene, scene_path: str | Path | None = None, device: str = "cpu",
-                 overwrite: bool = False, write_outputs: bool = True):
+                 write_outputs: bool = True, resume_frame: int | None = None):
         self.scene = scene
         self.scene_path = Path(scene_path) if scene_path else None
         self.device = wp.get_device(device)
@@ -88,10 +90,17 @@ class Simulation:
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
         self.step_dt = self.frame_dt / self.steps_per_frame
+        self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt)
         self.frame = 0
         self.frame_records: list[dict] = []
-        self._writer = None
-        self._step_index = 0
+        self.status = "new"
+        self.resume_frame = resume_frame
+        if resume_frame is not None:
+            from .checkpoint import checkpoint_path, restore
+            from .io.manifest import RECORDS, keep_records
+
+            restore(self, checkpoint_path(self.out_dir, resume_frame))
+            self.frame_records = keep_records(self.out_dir / RECORDS, self.frame)
 
     def _build_denoiser(self, config):
         if config.kind == "network":
@@ -119,7 +128,6 @@ class Simulation:
     def _step(self, frame: int) -> None:
         with self.clock("flip_step"):
             self.solver.step(self.step_dt)
-        self._step_index += 1
         if self.foam is not None:
             if self.scene.foam.every_step:
                 self._project_and_emit(frame)
@@ -127,7 +135,8 @@ class Simulation:
                 self.foam.advance(self.step_dt, self.solver.fields, self.solver.solids, self.solver.sim_time)
 
     def advance_frame(self) -> dict:
-        """Advances one output frame (``steps_per_frame`` steps) and returns its statistics.
+        """Advances one output frame (``steps_per_frame`` steps) and returns its statistics,
+        the blow-up guard's measures among them (``guard.check`` judges them).
 
         Synchronisation point: the statistics are read back once per frame.
         """
@@ -137,6 +146,7 @@ class Simulation:
             self._step(self.frame)
         if self.foam is None or not self.scene.foam.every_step:
             self._project_and_emit(self.frame)
+        self.guard.measure()
         wall_ms = (time.perf_counter() - t0) * 1e3
         stats = self.solver.frame_stats()
         record = {
@@ -151,6 +161,7 @@ class Simulation:
             "pressure_failures": int(stats["failed_solves"]),
             "emitted": int(stats["emitted"]),
             "dropped": int(stats["dropped"]),
+            **self.guard.read(),
         }
         if self.foam is not None:
             record["foam"] = self.foam.frame_stats()
@@ -158,71 +169,68 @@ class Simulation:
         return record
 
     def frames(self) -> Iterator[dict]:
-        """Advances the scene one output frame at a time (without writing)."""
+        """Advances the scene one output frame at a time (without writing or checking)."""
         while self.frame < self.scene.time.frames:
             yield self.advance_frame()
 
-    # Step 13: the frame's files.
-    def _open_writer(self):
-        from .io.usd import UsdWriter
+    def run(self, progress: Callable[[dict], None] | None = None) -> list[dict]:
+        """Runs every frame of the scene (from the checkpoint when resuming), each checked by the
+        blow-up guard and handed to the writer thread as it completes.
 
-        solids = []
-        for i, name in enumerate(self.solver.solids.names):
-            points, counts, indices = self.solver.solids.mesh(i)
-            solids.append({"name": name, "points": points, "face_vertex_counts": counts,
-                           "face_vertex_indices": indices})
-        return UsdWriter(
-            self.out_dir, self.scene.name, fps=self.scene.time.fps, start_frame=1,
-            end_frame=self.scene.time.frames, camera=self.camera.usd_camera_params(), solids=solids,
-            foam_kinds=FOAM_KINDS, water_radius=0.5 * self.solver.grid.dx,
-            foam_radius=0.15 * self.solver.grid.dx,
-        )
+        Raises ``guard.BlowUp`` at a frame that blew up (nothing of it is written), and lets
+        KeyboardInterrupt through; in both cases the frames before are written first and
+        ``run.json`` says how the run ended (``status``)."""
+        outputs = None
+        if self.write_outputs:
+            from .io.frame_output import FrameOutputs
 
-    def _write_frame(self, frame: int) -> None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.status = "running"
+            self._write_manifest()
+            outputs = FrameOutputs(self, resume_frame=self.resume_frame)
+        every = int(self.scene.output.checkpoint_every)
+        self.status = "interrupted"
+        try:
+            for record in self.frames():
+                self.guard.check(record)
+                if outputs is not None:
+                    with self.clock("write_submit"):
+                        outputs.submit(record)
+                        if every and record["frame"] % every == 0:
+                            from .checkpoint import capture
+
+                            outputs.submit_checkpoint(record["frame"], capture(self))
+                if progress is not None:
+                    progress({
+                        "frame": record["frame"], "ms_per_step": record["ms_per_step"],
+                        "particles": record["particles"],
+                        "foam": record["foam"]["foam_count"] if self.foam else 0,
+                        "pressure_iterations": max(record["pressure_iterations"], default=0),
+                    })
+            self.status = "complete"
+        except BaseException as e:
+            from .guard import BlowUp
+
+            if isinstance(e, BlowUp):
+                self.status = "blew_up"
+                self.frame_records.pop()
+            elif not isinstance(e, KeyboardInterrupt):
+                self.status = "failed"
+            raise
+        finally:
+            if outputs is not None:
+                try:
+                    outputs.close()
+                finally:
+                    self._write_manifest()
+        return self.frame_records
+
+    def _write_manifest(self) -> None:
+        from .io.frame_output import per_frame_files, run_files
+        from .io.manifest import RECORDS, write_manifest
+
         out = self.scene.output
-        if out.usd:
-            if self._writer is None:
-                self._writer = self._open_writer()
-            n = int(self.frame_records[-1]["particles"])
-            water = self.solver.water
-            water_np = {
-                "positions": water.particle_x.numpy()[:n],
-                "velocities": water.particle_v.numpy()[:n],
-                "ids": water.particle_id.numpy()[:n],
-            }
-            foam_np = self.foam.host_arrays() if self.foam is not None else None
-            t = frame * self.frame_dt
-            transforms = [self.solver.solids.transform_at(i, t) for i in range(self.solver.solids.count)]
-            self._writer.write_frame(frame, water_np, foam_np, transforms)
-        if out.maps:
-            self._write_maps(frame)
-        if out.preview:
-            self._write_preview(frame)
-
-    def _write_maps(self, frame: int) -> None:
-        from .io import exr
-
-        ch = self.screen.channels()
-        maps_dir = self.out_dir / "maps"
-        maps_dir.mkdir(parents=True, exist_ok=True)
-        exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.camera.P)
-        if self.scene.output.preview:
-            mask = ch["M"] > 0
-            d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", ch["Dstar"], mask, 0.0, max(d_hi, 1e-6))
-            f = ch["F"][mask]
-            f_hi = float(np.percentile(np.abs(f), 99)) if f.size else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -max(f_hi, 1e-6), max(f_hi, 1e-6))
-
-    def _write_preview(self, frame: int) -> None:
-        from .io.preview import render_preview, write_preview
-
-        rgb = render_preview(self.camera, self.solver.water, self.foam.foam if self.foam else None, self.device)
-        write_preview(self.out_dir / "preview" / f"{frame:04d}.png", rgb)
-
-    def _write_manifest(self, done: bool) -> None:
-        from .io.manifest import write_manifest
-
+        last = self.frame_records[-1] if self.frame_records else {}
         write_manifest(
             self.out_dir / "run.json",
             scene_resolved=self.scene.resolved_dict(),
@@ -230,15 +238,19 @@ class Simulation:
             device=f"{self.device.alias} ({self.device.name})",
             stage_timings=self.clock.summary(),
             solver_stats=self.solver_summary(),
-            counts=[{k: r[k] for k in ("frame", "particles", "emitted", "dropped", "ms_per_step")}
-                    | ({"foam": r["foam"]} if "foam" in r else {}) for r in self.frame_records],
+            counts={"frames": len(self.frame_records), "particles": last.get("particles", 0),
+                    "foam": last.get("foam", {}).get("foam_count", 0), "records": RECORDS},
             extra={"scene_path": str(self.scene_path) if self.scene_path else None,
                    "steps_per_frame": self.steps_per_frame, "step_dt": self.step_dt,
                    "grid": {"shape": list(self.solver.grid.shape), "dx": self.solver.grid.dx},
-                   "complete": done},
+                   "speed_bound": {"bound": self.guard.bound, **self.guard.terms},
+                   "status": self.status, "complete": self.status == "complete",
+                   "outputs": {"files": run_files(out, self.scene.name),
+                               "per_frame": per_frame_files(out, self.scene.name, bool(out.checkpoint_every))}},
         )
 
     def solver_summary(self) -> dict:
+        """Pressure-solve totals over the frames so far (per frame: ``frames.jsonl``)."""
         iters = [i for r in self.frame_records for i in r["pressure_iterations"]]
         res = [x for r in self.frame_records for x in r["pressure_residuals"]]
         return {
@@ -249,30 +261,4 @@ class Simulation:
             "iterations_max": int(max(iters)) if iters else 0,
             "residual_max": float(max(res)) if res else 0.0,
             "failed_solves": int(sum(r["pressure_failures"] for r in self.frame_records)),
-            "per_frame": [{"frame": r["frame"], "substeps": r["substeps"], "iterations": r["pressure_iterations"],
-                           "residuals": r["pressure_residuals"]} for r in self.frame_records],
         }
-
-    def run(self, progress: Callable[[dict], None] | None = None) -> list[dict]:
-        """Runs every frame of the scene, writing each as it completes."""
-        if self.write_outputs:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-        try:
-            for record in self.frames():
-                if self.write_outputs:
-                    with self.clock("write"):
-                        self._write_frame(record["frame"])
-                    self._write_manifest(done=False)
-                if progress is not None:
-                    progress({
-                        "frame": record["frame"], "ms_per_step": record["ms_per_step"],
-                        "particles": record["particles"],
-                        "foam": record["foam"]["foam_count"] if self.foam else 0,
-                        "pressure_iterations": max(record["pressure_iterations"], default=0),
-                    })
-        finally:
-            if self._writer is not None:
-                self._writer.close()
-        if self.write_outputs:
-            self._write_manifest(done=True)
-        return self.frame_records

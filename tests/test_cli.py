@@ -22,9 +22,14 @@ denoiser: {kind: none}
 """
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
 def cli(*args, cwd):
+    """The command line as a real process, importing foam_warp from this checkout."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+                          capture_output=True, text=True, timeout=600, env=env)
 
 
 def assert_user_error(result, *words):

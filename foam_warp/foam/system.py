@@ -26,6 +26,12 @@ BUBBLE_DRAG = 5.0
 """Rate at which a bubble's velocity relaxes to the liquid's plus its rise, 1/s."""
 
 
+def foam_scales(age: np.ndarray, lifetime: np.ndarray) -> np.ndarray:
+    """USD instance scales of foam particles: 1 - age/lifetime in [0, 1], float32 (shrinking from
+    1 at birth to 0 when the particle expires)."""
+    return np.clip(1.0 - age / np.maximum(lifetime, 1e-12), 0.0, 1.0).astype(np.float32)
+
+
 def _head(a, n: int):
     """The first ``n`` entries of ``a`` along its first axis, as a view (``a`` itself if whole)."""
     return a if n == a.shape[0] else a[:n]
@@ -182,7 +188,7 @@ class FoamSystem:
         n = int(f.foam_count.numpy()[0])
         age = f.foam_age[:n].numpy()
         lifetime = f.foam_lifetime[:n].numpy()
-        scales = np.clip(1.0 - age / np.maximum(lifetime, 1e-12), 0.0, 1.0).astype(np.float32)
+        scales = foam_scales(age, lifetime)
         # .numpy() of a CPU array is a view of the device memory: copy so later steps leave it alone
         return {
             "positions": f.foam_x[:n].numpy().reshape(n, 3).copy(),

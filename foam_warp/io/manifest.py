@@ -1,16 +1,22 @@
-"""``run.json``: what a run was (resolved scene, hash, versions, device) and what it did.
+"""The manifest of a run: ``run.json`` (what the run is) and ``frames.jsonl`` (what each frame did).
 
-Rewritten atomically after every frame (DESIGN.md section 5), so a reader always finds a
-complete JSON document describing the frames written so far. Values are made plain JSON
-here: numpy scalars and arrays become numbers and lists, paths strings, and non-finite
-floats (a diverged residual) the strings ``"NaN"``, ``"Infinity"`` and ``"-Infinity"``,
-since JSON has no literal for them.
+``run.json`` is a small summary (resolved scene, hash, versions, device, the files the run
+writes, per-stage timings and solver totals), written atomically when the run starts and
+when it ends (DESIGN.md section 5). ``frames.jsonl`` holds one JSON object per line, one line
+per complete frame, appended as each frame's files are complete: its cost does not grow with
+the frame count. An append is not a rename: a process killed in the middle of one leaves a
+torn last line, which :func:`read_records` skips (the frame it described is not complete).
+Values are made plain JSON here: numpy scalars and arrays become numbers and lists, paths
+strings, and non-finite floats (a diverged residual) the strings ``"NaN"``, ``"Infinity"`` and
+``"-Infinity"``, since JSON has no literal for them.
 """
 from __future__ import annotations
 
 import datetime as _dt
 import functools
+import json
 import math
+import os
 import platform
 import sys
 from enum import Enum
@@ -18,9 +24,11 @@ from importlib import metadata
 from pathlib import Path, PurePath
 from typing import Any
 
-from .atomic import atomic_write_json
+from .atomic import atomic_write_json, atomic_write_text
 
-FORMAT = "foam_warp.run/1"
+FORMAT = "foam_warp.run/2"
+RUN_JSON = "run.json"
+RECORDS = "frames.jsonl"
 DISTRIBUTIONS = ("foam_warp", "warp-lang", "numpy", "torch", "usd-core", "OpenEXR", "pydantic", "PyYAML")
 _RESERVED = ("format", "created_at", "updated_at", "scene", "scene_hash", "device", "versions",
              "stage_timings", "solver", "counts")
@@ -119,3 +127,45 @@ def write_manifest(path: str | Path, scene_resolved: dict, scene_hash: str, devi
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, doc)
     return doc
+
+
+def read_manifest(path: str | Path) -> dict | None:
+    """The ``run.json`` document at ``path`` if it is one written by foam_warp (its ``format``),
+    else None (missing, unreadable, not JSON, another program's file)."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(doc, dict) or not str(doc.get("format", "")).startswith("foam_warp.run/"):
+        return None
+    return doc
+
+
+def append_record(path: str | Path, record: dict) -> None:
+    """Appends ``record`` as one line of strict JSON to ``path`` and flushes it to disk."""
+    line = json.dumps(to_jsonable(record), allow_nan=False) + "\n"
+    with open(path, "a", encoding="utf-8", newline="\n") as f:
+        f.write(line)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_records(path: str | Path) -> list[dict]:
+    """The records of ``path`` in order; a torn last line (a killed append) is left out."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return []
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    elif lines:
+        lines.pop()          # no newline: the append was cut off
+    return [json.loads(line) for line in lines]
+
+
+def keep_records(path: str | Path, last_frame: int) -> list[dict]:
+    """Rewrites ``path`` atomically with the records of frames ``<= last_frame``; returns them."""
+    kept = [r for r in read_records(path) if int(r["frame"]) <= last_frame]
+    atomic_write_text(path, "".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
+    return kept

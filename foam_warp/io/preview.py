@@ -42,13 +42,17 @@ class PreviewRenderer:
     def render(self, water_x, water_count, foam_x=None, foam_count=None) -> np.ndarray:
         """The preview as an (H, W, 3) uint8 array, row 0 at the top. ``water_x`` / ``foam_x``:
         vec3 arrays of positions (m) with their (1,) int32 live counts. Reads the image back."""
+        self.draw(water_x, water_count, foam_x, foam_count)
+        return self.rgb.numpy().copy()  # a CPU array's .numpy() is a view of the buffer
+
+    def draw(self, water_x, water_count, foam_x=None, foam_count=None) -> None:
+        """Renders into the device image ``rgb`` ((H, W, 3) uint8, row 0 at the top); no readback."""
         self.hits_water.zero_()
         self.hits_foam.zero_()
         render.count_hits(water_x, water_count, self.P, self.hits_water)
         if foam_x is not None:
             render.count_hits(foam_x, foam_count, self.P, self.hits_foam)
         render.compose(self.hits_water, self.hits_foam, self.background, WATER_COLOR, FOAM_COLOR, self.alpha, self.rgb)
-        return self.rgb.numpy().copy()  # a CPU array's .numpy() is a view of the buffer
 
 
 _RENDERERS: dict = {}
@@ -65,10 +69,19 @@ def _renderer(camera, device) -> PreviewRenderer:
 def render_preview(camera, water, foam, device) -> np.ndarray:
     """Preview of ``water`` (a WaterState: particle_x, particle_count) and ``foam`` (a FoamState:
     foam_x, foam_count, or None) through ``camera``: (H, W, 3) uint8, row 0 at the top."""
+    r = draw_preview(camera, water, foam, device)
+    return r.rgb.numpy().copy()  # a CPU array's .numpy() is a view of the buffer
+
+
+def draw_preview(camera, water, foam, device) -> PreviewRenderer:
+    """Renders the preview of :func:`render_preview` on the device; returns the renderer, whose
+    ``rgb`` holds the image (no readback: the frame loop copies it into a host snapshot)."""
     r = _renderer(camera, device)
     if foam is None:
-        return r.render(water.particle_x, water.particle_count)
-    return r.render(water.particle_x, water.particle_count, foam.foam_x, foam.foam_count)
+        r.draw(water.particle_x, water.particle_count)
+    else:
+        r.draw(water.particle_x, water.particle_count, foam.foam_x, foam.foam_count)
+    return r
 
 
 def write_preview(path, rgb: np.ndarray) -> None:

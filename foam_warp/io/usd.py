@@ -187,12 +187,13 @@ class UsdWriter:
     ``foam_kinds``: prototype names in kind order (foam ``kinds`` index this list).
     ``water_radius``, ``foam_radius``: sphere prototype radii in m.
     ``resume``: keep the frames ``start_frame, start_frame + 1, ...`` already in ``frames/``
-    and continue after them; otherwise the frame layers there are removed.
+    (up to ``last_frame`` when given) and continue after them; the other frame layers there are
+    removed, after the root stopped naming them.
     """
 
     def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int,
                  camera: dict, solids: list[dict], foam_kinds: list[str], water_radius: float,
-                 foam_radius: float, resume: bool = False):
+                 foam_radius: float, resume: bool = False, last_frame: int | None = None):
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         for label, r in (("water_radius", water_radius), ("foam_radius", foam_radius)):
@@ -225,7 +226,7 @@ class UsdWriter:
         remove_stale_temps(self.frames_dir)
         found = scan_frames(self.frames_dir)
         if resume:
-            while self.last_complete + 1 in found:
+            while self.last_complete + 1 in found and (last_frame is None or self.last_complete < last_frame):
                 self.last_complete += 1
             stale = [name for f, name in found.items() if f > self.last_complete]
         else:

@@ -151,11 +151,15 @@ class ScreenMaps:
         curvature_kernels.mean_curvature(depth_view, m.mask, self.normal, self.inv_fx, self.inv_fy, self.max_slope,
                                          m.curvature)
 
+    def channel_arrays(self) -> dict[str, wp.array]:
+        """The device maps keyed by EXR channel name (units: ``io.exr.MAP_UNITS``)."""
+        m = self.maps
+        return {"Z": m.depth, "D": m.accel, "Zstar": m.depth_f, "Dstar": m.accel_f,
+                "F": m.curvature, "C": m.candidate, "M": m.mask}
+
     def channels(self) -> dict[str, np.ndarray]:
         """The maps as float32 NumPy arrays (Ny, Nx) keyed by EXR channel name (units: ``io.exr.MAP_UNITS``).
 
-        Synchronisation point: reads every map back to the host (once per written frame).
+        Synchronisation point: reads every map back to the host.
         """
-        m = self.maps
-        return {"Z": m.depth.numpy(), "D": m.accel.numpy(), "Zstar": m.depth_f.numpy(), "Dstar": m.accel_f.numpy(),
-                "F": m.curvature.numpy(), "C": m.candidate.numpy(), "M": m.mask.numpy()}
+        return {k: a.numpy() for k, a in self.channel_arrays().items()}

@@ -1,0 +1,138 @@
+"""Restart checkpoints (``output.checkpoint_every``) and ``--resume`` (DESIGN.md section 5).
+
+A checkpoint is the whole state the next frame reads, as one ``checkpoints/NNNN.npz`` (NumPy's
+uncompressed zip of arrays, written atomically, NNNN = the last frame it includes):
+
+- every ``wp.array`` of the components :func:`components` names, found generically by
+  :func:`state_arrays` (a dataclass's array fields; an object's public array attributes and the
+  array fields of its public dataclass attributes): water particles, grid faces and cell types,
+  the device clocks, the emitters' carry and counters (their random streams are counter-based:
+  hash of the seed and the emission step counter), the pressure solver's arrays, the screen maps,
+  and all of the foam system's public state (particles, counters; arrays the foam stage adds
+  later are picked up as they are). Private (``_``-prefixed) attributes are scratch and not saved;
+- the host scalars: the frame and the host clock.
+
+Solids move along analytic paths of the time (``HostMotion``) and hold no state; foam and
+emitter randomness is a hash of (seed, frame or step counter, index): nothing else to save.
+Only the newest checkpoint is kept: the previous one is removed after the new one is renamed
+into place. A checkpoint is about the size of the simulation's device state (at paper scale,
+two_boxes at 150^3 with 1.7M water and 2M foam slots: about 0.4 GB).
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .io.atomic import atomic_write
+from .scene.errors import UserError
+
+CHECKPOINT_DIR = "checkpoints"
+_NAME_RE = re.compile(r"^(\d{4,})\.npz$")
+_HOST = ("host.frame", "host.solver_time")
+
+
+def state_arrays(component, prefix: str) -> dict[str, wp.array]:
+    """``prefix.name -> wp.array`` of ``component``'s state (see the module docstring)."""
+    out: dict[str, wp.array] = {}
+    if component is None:
+        return out
+    if dataclasses.is_dataclass(component):
+        items = [(f.name, getattr(component, f.name)) for f in dataclasses.fields(component)]
+    else:
+        items = [(k, v) for k, v in vars(component).items() if not k.startswith("_")]
+    for name, value in items:
+        if isinstance(value, wp.array):
+            out[f"{prefix}.{name}"] = value
+        elif dataclasses.is_dataclass(value) and not isinstance(value, type) and not dataclasses.is_dataclass(component):
+            out.update(state_arrays(value, f"{prefix}.{name}"))
+    return out
+
+
+def components(sim) -> dict[str, object]:
+    """The stateful components of a ``Simulation``, by checkpoint prefix."""
+    s = sim.solver
+    return {"water": s.water, "fields": s.fields, "clock": _Clock(s), "emitters": s.emitters,
+            "pressure": s.pressure, "maps": sim.screen.maps, "foam": sim.foam}
+
+
+class _Clock:
+    """The solver's device clock arrays, as a component."""
+
+    def __init__(self, solver):
+        self.sim_time = solver.sim_time
+        self.substep_dt = solver.substep_dt
+
+
+def simulation_arrays(sim) -> dict[str, wp.array]:
+    out: dict[str, wp.array] = {}
+    for prefix, comp in components(sim).items():
+        out.update(state_arrays(comp, prefix))
+    return out
+
+
+def capture(sim) -> dict[str, np.ndarray]:
+    """Host copies of the whole state of ``sim`` at its current frame. Synchronisation point
+    (once per checkpoint)."""
+    state = {name: a.numpy().copy() for name, a in simulation_arrays(sim).items()}
+    state["host.frame"] = np.int64(sim.frame)
+    state["host.solver_time"] = np.float64(sim.solver.time)
+    return state
+
+
+def checkpoint_path(out_dir: Path, frame: int) -> Path:
+    return Path(out_dir) / CHECKPOINT_DIR / f"{frame:04d}.npz"
+
+
+def write_checkpoint(out_dir: Path, frame: int, state: dict[str, np.ndarray]) -> Path:
+    """Writes ``state`` as the checkpoint of ``frame`` atomically, then removes older ones."""
+    path = checkpoint_path(out_dir, frame)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "wb") as f:
+        np.savez(f, **state)
+    for old, old_path in list_checkpoints(out_dir).items():
+        if old != frame:
+            old_path.unlink(missing_ok=True)
+    return path
+
+
+def list_checkpoints(out_dir: Path) -> dict[int, Path]:
+    """Frame -> path of the checkpoints in ``out_dir`` (regular files only), ascending."""
+    folder = Path(out_dir) / CHECKPOINT_DIR
+    found = {}
+    if folder.is_dir() and not folder.is_symlink():
+        for entry in folder.iterdir():
+            m = _NAME_RE.match(entry.name)
+            if m and entry.is_file() and not entry.is_symlink():
+                found[int(m.group(1))] = entry
+    return dict(sorted(found.items()))
+
+
+def restore(sim, path: Path) -> int:
+    """Loads the checkpoint at ``path`` into ``sim`` (built from the same scene); returns its frame.
+
+    Refuses (UserError) a checkpoint whose arrays do not match the simulation's one for one."""
+    arrays = simulation_arrays(sim)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            stored = {k: data[k] for k in data.files}
+    except Exception as e:  # noqa: BLE001 - a damaged file: one line, no traceback
+        raise UserError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    missing = sorted(set(arrays) - set(stored))
+    extra = sorted(set(stored) - set(arrays) - set(_HOST))
+    if missing or extra or not set(_HOST) <= set(stored):
+        raise UserError(f"{path}: checkpoint does not match this simulation (missing {missing[:5]}, "
+                        f"unexpected {extra[:5]})")
+    for name, a in arrays.items():
+        host = a.numpy()
+        if stored[name].shape != host.shape or stored[name].dtype != host.dtype:
+            raise UserError(f"{path}: {name} has shape {stored[name].shape} {stored[name].dtype}, the simulation "
+                            f"{host.shape} {host.dtype}")
+    for name, a in arrays.items():
+        a.assign(stored[name])
+    sim.frame = int(stored["host.frame"])
+    sim.solver.time = float(stored["host.solver_time"])
+    return sim.frame

@@ -1,0 +1,181 @@
+"""Step 13 of the frame loop: a frame's files, written on the writer thread from a host snapshot.
+
+``FrameOutputs.submit`` runs on the simulation's thread: it copies the frame's particles (and
+maps and preview image, when written) into a free host snapshot (:mod:`foam_warp.io.writer`) and
+queues the frame. The writer thread then writes, for each frame in order, ``maps/NNNN.exr`` and
+its ``_D``/``_F`` PNGs, ``preview/NNNN.png`` and ``frames/NNNN.usdc``, each atomically; when they
+are all complete it appends the frame's record to ``frames.jsonl`` and moves the USD root's end
+time to the frame. So nothing names a frame whose files are not complete, and after a crash the
+root and the records end at the last complete frame (a kill between the append and the root's
+rename leaves the records one frame ahead; both name complete files).
+
+Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .exr import MAP_CHANNELS
+from .manifest import RECORDS, append_record
+from .writer import BackgroundWriter, HostSnapshots
+
+FOAM_KINDS = ["spray", "surface_foam", "bubble"]
+"""USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
+WATER_ARRAYS = {"water_x": "particle_x", "water_v": "particle_v", "water_id": "particle_id"}
+FOAM_ARRAYS = {"foam_x": "foam_x", "foam_v": "foam_v", "foam_id": "foam_id", "foam_kind": "foam_kind",
+               "foam_age": "foam_age", "foam_lifetime": "foam_lifetime"}
+
+
+def per_frame_files(output, name: str, checkpoints: bool) -> list[str]:
+    """Patterns (``str.format(frame=k)``) of the files frame k of a run with ``output`` writes."""
+    out = []
+    if output.usd:
+        out.append("frames/{frame:04d}.usdc")
+    if output.maps:
+        out += ["maps/{frame:04d}.exr"] + (["maps/{frame:04d}_D.png", "maps/{frame:04d}_F.png"] if output.preview else [])
+    if output.preview:
+        out.append("preview/{frame:04d}.png")
+    if checkpoints:
+        out.append("checkpoints/{frame:04d}.npz")
+    return out
+
+
+def run_files(output, name: str) -> list[str]:
+    """The files a run writes once (relative to ``output.dir``)."""
+    out = ["run.json", RECORDS]
+    if output.usd:
+        out += [f"{name}.usda", f"{name}.topology.usda", "frames/manifest.usda"]
+    return out
+
+
+class FrameOutputs:
+    """The writer of one simulation's frames (``sim``: a ``Simulation``); see the module docstring.
+
+    ``resume_frame``: the frame a resumed run continues after (its USD frames up to it are kept).
+    """
+
+    def __init__(self, sim, resume_frame: int | None = None):
+        self.sim = sim
+        self.output = sim.scene.output
+        self.out_dir = Path(self.output.dir)
+        self.device = sim.device
+        self.records_path = self.out_dir / RECORDS
+        templates = {k: getattr(sim.solver.water, a) for k, a in WATER_ARRAYS.items()}
+        if sim.foam is not None:
+            templates |= {k: getattr(sim.foam.foam, a) for k, a in FOAM_ARRAYS.items()}
+        if self.output.maps:
+            templates |= {f"map_{c}": a for c, a in sim.screen.channel_arrays().items()}
+        self._preview = None
+        if self.output.preview:
+            from .preview import draw_preview
+
+            self._preview = lambda: draw_preview(sim.camera, sim.solver.water, sim.foam.foam if sim.foam else None,
+                                                 sim.device).rgb
+            templates["preview"] = self._preview()
+        if not self.output.usd:     # only what the files written need
+            templates = {k: v for k, v in templates.items() if k.startswith(("map_", "preview"))}
+        self.usd = self._open_usd(resume_frame) if self.output.usd else None
+        if resume_frame is not None:   # after the root stopped naming the frames past the checkpoint
+            from .outdir import earlier_run, remove_run_files
+
+            remove_run_files(self.out_dir, earlier_run(self.out_dir) or {}, after_frame=resume_frame,
+                             keep_usd_frames=True)
+        self.snapshots = HostSnapshots(templates, self.device)
+        self.writer = BackgroundWriter()
+
+    def _open_usd(self, resume_frame):
+        from .usd import UsdWriter
+
+        sim = self.sim
+        solids = []
+        for i, name in enumerate(sim.solver.solids.names):
+            points, counts, indices = sim.solver.solids.mesh(i)
+            solids.append({"name": name, "points": points, "face_vertex_counts": counts,
+                           "face_vertex_indices": indices})
+        return UsdWriter(
+            self.out_dir, sim.scene.name, fps=sim.scene.time.fps, start_frame=1,
+            camera=sim.camera.usd_camera_params(), solids=solids, foam_kinds=FOAM_KINDS,
+            water_radius=0.5 * sim.solver.grid.dx, foam_radius=0.15 * sim.solver.grid.dx,
+            resume=resume_frame is not None, last_frame=resume_frame,
+        )
+
+    def submit(self, record: dict) -> None:
+        """Snapshots frame ``record["frame"]`` (the state the simulation holds now) and queues it."""
+        sim = self.sim
+        frame = int(record["frame"])
+        snap = self.snapshots.acquire(self.writer)
+        sources = {}
+        if "water_x" in self.snapshots.names:
+            n = int(record["particles"])
+            sources |= {k: (getattr(sim.solver.water, a), n) for k, a in WATER_ARRAYS.items()}
+        if "foam_x" in self.snapshots.names:
+            m = int(record["foam"]["foam_count"])
+            sources |= {k: (getattr(sim.foam.foam, a), m) for k, a in FOAM_ARRAYS.items()}
+        if self.output.maps:
+            sources |= {f"map_{c}": (a, None) for c, a in sim.screen.channel_arrays().items()}
+        if self._preview is not None:
+            sources["preview"] = (self._preview(), None)
+        try:
+            snap.fill(sources, self.device)
+        except BaseException:
+            self.snapshots.release(snap)
+            raise
+        t = frame * sim.frame_dt
+        transforms = [sim.solver.solids.transform_at(i, t) for i in range(sim.solver.solids.count)]
+        self.writer.submit(self._write, frame, snap, transforms, dict(record),
+                           on_done=lambda: self.snapshots.release(snap))
+
+    def submit_checkpoint(self, frame: int, state: dict[str, np.ndarray]) -> None:
+        """Queues the checkpoint of ``frame`` (host arrays, see :mod:`foam_warp.checkpoint`)."""
+        from ..checkpoint import write_checkpoint
+
+        self.writer.submit(write_checkpoint, self.out_dir, frame, state)
+
+    def close(self) -> None:
+        """Writes every queued frame, joins the writer thread; re-raises its error."""
+        self.writer.close()
+        if self.usd is not None:
+            self.usd.close()
+
+    # --- on the writer thread ---
+    def _write(self, frame: int, snap, transforms: list, record: dict) -> None:
+        if self.output.maps:
+            self._write_maps(frame, {c: snap.view(f"map_{c}") for c in MAP_CHANNELS})
+        if self._preview is not None:
+            from .preview import write_preview
+
+            write_preview(self.out_dir / "preview" / f"{frame:04d}.png", snap.view("preview"))
+        if self.usd is not None:
+            self.usd.write_layer(frame, self._water(snap), self._foam(snap), transforms)
+        append_record(self.records_path, record)
+        if self.usd is not None:
+            self.usd.publish(frame)
+
+    @staticmethod
+    def _water(snap) -> dict:
+        return {"positions": snap.view("water_x"), "velocities": snap.view("water_v"), "ids": snap.view("water_id")}
+
+    @staticmethod
+    def _foam(snap) -> dict | None:
+        if "foam_x" not in snap.buffers:
+            return None
+        from ..foam.system import foam_scales
+
+        return {"positions": snap.view("foam_x"), "velocities": snap.view("foam_v"), "ids": snap.view("foam_id"),
+                "kinds": snap.view("foam_kind"), "scales": foam_scales(snap.view("foam_age"), snap.view("foam_lifetime"))}
+
+    def _write_maps(self, frame: int, ch: dict[str, np.ndarray]) -> None:
+        from . import exr
+
+        maps_dir = self.out_dir / "maps"
+        maps_dir.mkdir(parents=True, exist_ok=True)
+        exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.sim.camera.P)
+        if self.output.preview:
+            mask = ch["M"] > 0
+            d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", ch["Dstar"], mask, 0.0, max(d_hi, 1e-6))
+            f = ch["F"][mask]
+            f_hi = float(np.percentile(np.abs(f), 99)) if f.size else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -max(f_hi, 1e-6), max(f_hi, 1e-6))
