@@ -7,7 +7,8 @@ folder and removes only the files that run wrote: the files its manifest lists
 patterns (``outputs.per_frame``: frame layers, maps, previews, checkpoints), plus the temporary
 files a killed writer of that run left in those folders. It never goes through a symbolic link
 (a ``frames`` link pointing out of the folder is left alone with everything behind it), never
-removes anything else and refuses ``/`` and the home folder outright.
+removes anything else and refuses ``/`` and the home folder outright. A run refuses to start
+when one of its folders (``frames``, ``maps``, ``preview``, ``checkpoints``) is a link.
 """
 from __future__ import annotations
 
@@ -50,6 +51,10 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
         raise UserError("--overwrite and --resume exclude each other")
     if os.path.lexists(out_dir) and not out_dir.is_dir():
         raise UserError(f"output.dir: {out_dir} exists and is not a folder")
+    for name in RUN_FOLDERS:   # the run writes into these: never through a link
+        if (out_dir / name).is_symlink():
+            raise UserError(f"output.dir: {out_dir / name} is a link (to {os.readlink(out_dir / name)}); "
+                            "foam_warp writes and removes files there only in a real folder")
     if resume:
         doc = earlier_run(out_dir)
         if doc is None:

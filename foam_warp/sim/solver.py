@@ -102,7 +102,9 @@ class FlipSolver:
         speed = float(self._max_speed.numpy()[0])
         # Bound on the speed reached during the step: gravity acts for dt, emitters inject their speed.
         speed = max(speed, self._emitter_speed) + math.sqrt(sum(g * g for g in self.gravity)) * dt
-        n = math.ceil(dt * speed / (self.cfl * self.grid.dx))
+        if not math.isfinite(speed):   # blown up: the blow-up guard stops the run at the frame's end
+            return MAX_SUBSTEPS
+        n = math.ceil(min(dt * speed / (self.cfl * self.grid.dx), MAX_SUBSTEPS))
         return int(min(max(n, 1), MAX_SUBSTEPS))
 
     def step(self, dt: float) -> None:

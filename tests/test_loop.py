@@ -1,0 +1,239 @@
+"""The production frame loop as real processes (issue 12 points 2-4, 6): killed, terminated and
+resumed runs, the blow-up guard and --overwrite."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pxr = pytest.importorskip("pxr")
+from pxr import Sdf  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DAM = REPO / "scenes" / "dam_break.yaml"
+SMALL = ["--device", "cpu", "--set", "domain.resolution=12", "--set", "screen.resolution=[40, 30]",
+         "--set", "foam.max_particles=20000", "--set", "denoiser.kind=adaptive"]
+TANK = """\
+name: tank
+time: {dt: 0.02, fps: 25, frames: 6}
+domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
+fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
+foam: {enabled: false}
+denoiser: {kind: none}
+"""
+
+
+def env():
+    return {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(REPO)}
+
+
+def cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=600, env=env())
+
+
+def start(*args, cwd):
+    return subprocess.Popen([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd, env=env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def records(out):
+    path = Path(out) / "frames.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def wait_for_records(proc, out, n, timeout=120):
+    t0 = time.monotonic()
+    while len(records(out)) < n:
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() - t0 < timeout
+        time.sleep(0.01)
+
+
+def root_end(out, name):
+    layer = Sdf.Layer.OpenAsAnonymous(str(Path(out) / f"{name}.usda"))
+    return int(layer.endTimeCode)
+
+
+def frame_arrays(path):
+    """Every time-sampled array of a frame layer: (prim, attribute) -> NumPy array."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    out = {}
+    for prim in ("/World/Water", "/World/Foam"):
+        for attr in ("positions", "velocities", "ids", "protoIndices", "scales"):
+            p = Sdf.Path(prim).AppendProperty(attr)
+            times = layer.ListTimeSamplesForPath(p)
+            if times:
+                out[(prim, attr)] = np.asarray(layer.QueryTimeSample(p, times[0]))
+    return out
+
+
+def assert_truthful(out, name):
+    """The root ends at the last complete frame; the records name the same frames (a kill between
+    the record's append and the root's rename may leave them one ahead); every named file exists."""
+    recs = records(out)
+    end = root_end(out, name)
+    last = recs[-1]["frame"] if recs else 0
+    assert [r["frame"] for r in recs] == list(range(1, last + 1))
+    assert last - 1 <= end <= last or (end == 1 and last == 0)
+    for f in range(1, last + 1):
+        assert (Path(out) / "frames" / f"{f:04d}.usdc").is_file()
+
+
+def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path):
+    frames = 40
+    args = [DAM, *SMALL, "--frames", frames, "--set", "output.checkpoint_every=4"]
+    ref = cli(*args, "--out", "ref", cwd=tmp_path)
+    assert ref.returncode == 0, ref.stderr
+
+    proc = start(*args, "--out", "run", cwd=tmp_path)
+    wait_for_records(proc, tmp_path / "run", 9)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    run = tmp_path / "run"
+    assert_truthful(run, "dam_break")
+    killed_at = records(run)[-1]["frame"]
+    assert killed_at < frames, "the run finished before it was killed"
+    checkpoint = max(int(p.stem) for p in (run / "checkpoints").glob("*.npz"))
+    assert checkpoint >= 8 and len(list((run / "checkpoints").glob("*.npz"))) == 1
+    kept = {f: (run / "frames" / f"{f:04d}.usdc").stat().st_mtime_ns for f in range(1, checkpoint + 1)}
+
+    resumed = cli(*args, "--out", "run", "--resume", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    assert [r["frame"] for r in records(run)] == list(range(1, frames + 1))
+    assert root_end(run, "dam_break") == frames
+    doc = json.loads((run / "run.json").read_text())
+    assert doc["status"] == "complete" and doc["counts"]["frames"] == frames
+    for f, mtime in kept.items():        # frames up to the checkpoint were kept, not rewritten
+        assert (run / "frames" / f"{f:04d}.usdc").stat().st_mtime_ns == mtime
+    foam_seen = 0
+    for f in range(1, frames + 1):
+        a = frame_arrays(tmp_path / "ref" / "frames" / f"{f:04d}.usdc")
+        b = frame_arrays(run / "frames" / f"{f:04d}.usdc")
+        assert a.keys() == b.keys()
+        for key in a:
+            assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), (f, key)
+        foam_seen += len(a[("/World/Foam", "ids")])
+    assert foam_seen > 0                 # the foam was compared too
+    for r_ref, r_run in zip(records(tmp_path / "ref"), records(run)):
+        assert r_ref["particles"] == r_run["particles"] and r_ref["foam"] == r_run["foam"]
+
+    changed = cli(*args, "--out", "run", "--resume", "--set", "fluid.flip_ratio=0.9", cwd=tmp_path)
+    assert changed.returncode == 2 and "Traceback" not in changed.stderr
+    assert "fluid.flip_ratio (0.95 -> 0.9)" in changed.stderr or "fluid.flip_ratio" in changed.stderr, changed.stderr
+
+
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_terminated_run_ends_at_its_last_frame(tmp_path, sig, code, word):
+    proc = start(DAM, *SMALL, "--frames", 200, "--out", "run", cwd=tmp_path)
+    wait_for_records(proc, tmp_path / "run", 3)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert word in err and "Traceback" not in err
+    last = records(tmp_path / "run")[-1]["frame"]
+    assert root_end(tmp_path / "run", "dam_break") == last < 200
+    doc = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert doc["status"] == "interrupted" and doc["counts"]["frames"] == last
+
+
+def test_resume_needs_an_earlier_run_with_a_checkpoint(tmp_path):
+    (tmp_path / "tank.yaml").write_text(TANK)
+    r = cli("tank.yaml", "--device", "cpu", "--out", "empty", "--resume", cwd=tmp_path)
+    assert r.returncode == 2 and "holds no earlier foam_warp run" in r.stderr
+    assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0
+    r = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", cwd=tmp_path)
+    assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("strength", [1e10, 1e20])
+def test_blow_up_stops_with_exit_code_3(tmp_path, strength):
+    (tmp_path / "tank.yaml").write_text(TANK.replace("frames: 6", "frames: 8") + (
+        f"forces: [{{type: vortex, center: [0.25, 0.1, 0.25], axis: [0, 1, 0], strength: {strength}}}]\n"))
+    r = cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(lines) == 1 and "frame " in lines[0] and ("speed" in lines[0] or "not finite" in lines[0]), r.stderr
+    bad = int(lines[0].split("frame ")[1].split(":")[0])
+    run = tmp_path / "run"
+    recs = records(run)
+    assert [x["frame"] for x in recs] == list(range(1, bad))
+    assert root_end(run, "tank") == max(bad - 1, 1)
+    assert not (run / "frames" / f"{bad:04d}.usdc").exists()
+    doc = json.loads((run / "run.json").read_text())
+    assert doc["status"] == "blew_up"
+    for x in recs:
+        assert math.isfinite(x["max_water_speed"]) and x["max_water_speed"] <= doc["speed_bound"]["bound"]
+    for f in range(1, bad):
+        for a in frame_arrays(run / "frames" / f"{f:04d}.usdc").values():
+            assert np.isfinite(a).all()
+
+
+def tree(folder):
+    return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else None)
+            for p in sorted(Path(folder).rglob("*")) if not p.is_symlink()}
+
+
+def test_overwrite_removes_only_the_earlier_runs_files(tmp_path):
+    (tmp_path / "tank.yaml").write_text(TANK)
+    first = cli("tank.yaml", "--device", "cpu", "--out", "run", "--set", "output.maps=true",
+                "--set", "output.preview=true", "--set", "output.checkpoint_every=2", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    run = tmp_path / "run"
+    assert (run / "maps" / "0006_F.png").is_file() and (run / "preview" / "0006.png").is_file()
+    (run / "notes.txt").write_text("mine")
+    (run / "maps" / "mine.exr").write_text("mine too")
+    again = cli("tank.yaml", "--device", "cpu", "--out", "run", "--frames", 3, "--overwrite", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert (run / "notes.txt").read_text() == "mine" and (run / "maps" / "mine.exr").read_text() == "mine too"
+    assert sorted(p.name for p in (run / "maps").iterdir()) == ["mine.exr"]   # stale maps gone
+    assert not (run / "preview").exists() and not (run / "checkpoints").exists()
+    assert sorted(p.name for p in (run / "frames").iterdir()) == ["0001.usdc", "0002.usdc", "0003.usdc", "manifest.usda"]
+    assert root_end(run, "tank") == 3 and len(records(run)) == 3
+
+
+def test_overwrite_never_goes_through_a_link(tmp_path):
+    (tmp_path / "tank.yaml").write_text(TANK)
+    assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0
+    elsewhere = tmp_path / "elsewhere"
+    (tmp_path / "run" / "frames").rename(elsewhere)
+    (elsewhere / ".0007.tmp-0123456789ab.usdc").write_bytes(b"a user's file that looks like a temporary")
+    (tmp_path / "run" / "frames").symlink_to(elsewhere)
+    before = tree(elsewhere)
+    r = cli("tank.yaml", "--device", "cpu", "--out", "run", "--overwrite", cwd=tmp_path)
+    assert r.returncode == 2 and "is a link" in r.stderr and "Traceback" not in r.stderr
+    assert tree(elsewhere) == before
+
+
+def test_overwrite_refuses_a_folder_that_is_not_a_run(tmp_path):
+    (tmp_path / "tank.yaml").write_text(TANK)
+    mine = tmp_path / "mine"
+    (mine / "maps").mkdir(parents=True)
+    (mine / "run.json").write_text('{"experiment": 7}\n')
+    (mine / "tank.usda").write_text("#usda 1.0\n")
+    (mine / "maps" / "0001.exr").write_bytes(b"precious")
+    before = tree(mine)
+    r = cli("tank.yaml", "--device", "cpu", "--out", "mine", "--overwrite", cwd=tmp_path)
+    assert r.returncode == 2 and "not the output of an earlier foam_warp run" in r.stderr
+    assert tree(mine) == before
+
+
+def test_overwrite_refuses_root_and_home(tmp_path):
+    (tmp_path / "tank.yaml").write_text(TANK)
+    r = cli("tank.yaml", "--device", "cpu", "--out", "/", "--overwrite", cwd=tmp_path)
+    assert r.returncode == 2 and "root or home folder" in r.stderr and "Traceback" not in r.stderr
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / ".profile").write_text("keep")
+    result = subprocess.run([sys.executable, "-m", "foam_warp.run", "tank.yaml", "--device", "cpu", "--out", str(home),
+                             "--overwrite"], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                            env={**env(), "HOME": str(home)})
+    assert result.returncode == 2 and "root or home folder" in result.stderr
+    assert (home / ".profile").read_text() == "keep" and len(list(home.iterdir())) == 1
