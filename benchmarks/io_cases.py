@@ -34,7 +34,7 @@ def bench_usd_frame(n_water: int, n_foam: int, repeats: int = 5, warmup: int = 1
                     out_dir: str | Path | None = None) -> dict:
     """Wall time of ``UsdWriter.write_frame`` (clip layer + root rewrite, both atomic, fsync-ed).
 
-    Each call writes a new frame number, so the root's clip list grows as in a real run.
+    Each call writes a new frame number, as in a real run (the root has a constant size).
     ``out_dir`` picks the file system measured (default: a temporary folder).
     Returns median/min/max in ms over ``repeats`` calls after ``warmup`` calls, and the
     size of one frame file in bytes.

@@ -93,6 +93,7 @@ class Simulation:
         self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt)
         self.frame = 0
         self.frame_records: list[dict] = []
+        self.writer_ms: list[float] = []
         self.status = "new"
         self.resume_frame = resume_frame
         if resume_frame is not None:
@@ -222,6 +223,7 @@ class Simulation:
                 try:
                     outputs.close()
                 finally:
+                    self.writer_ms = outputs.write_ms
                     self._write_manifest()
         return self.frame_records
 
@@ -236,7 +238,7 @@ class Simulation:
             scene_resolved=self.scene.resolved_dict(),
             scene_hash=self.scene.scene_hash(),
             device=f"{self.device.alias} ({self.device.name})",
-            stage_timings=self.clock.summary(),
+            stage_timings=self.clock.summary() | self._writer_timing(),
             solver_stats=self.solver_summary(),
             counts={"frames": len(self.frame_records), "particles": last.get("particles", 0),
                     "foam": last.get("foam", {}).get("foam_count", 0), "records": RECORDS},
@@ -248,6 +250,11 @@ class Simulation:
                    "outputs": {"files": run_files(out, self.scene.name),
                                "per_frame": per_frame_files(out, self.scene.name, bool(out.checkpoint_every))}},
         )
+
+    def _writer_timing(self) -> dict:
+        """The writer thread's time per frame (beside the simulation, not in its frame time)."""
+        ms = self.writer_ms
+        return {"writer_thread": {"total_ms": sum(ms), "calls": len(ms), "mean_ms": sum(ms) / len(ms)}} if ms else {}
 
     def solver_summary(self) -> dict:
         """Pressure-solve totals over the frames so far (per frame: ``frames.jsonl``)."""

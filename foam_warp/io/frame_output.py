@@ -13,6 +13,7 @@ Checkpoints (``submit_checkpoint``) go through the same queue, after the frame t
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +85,8 @@ class FrameOutputs:
                              keep_usd_frames=True)
         self.snapshots = HostSnapshots(templates, self.device)
         self.writer = BackgroundWriter()
+        self.write_ms: list[float] = []
+        """Wall time of each frame's files on the writer thread, ms."""
 
     def _open_usd(self, resume_frame):
         from .usd import UsdWriter
@@ -141,6 +144,7 @@ class FrameOutputs:
 
     # --- on the writer thread ---
     def _write(self, frame: int, snap, transforms: list, record: dict) -> None:
+        t0 = time.perf_counter()
         if self.output.maps:
             self._write_maps(frame, {c: snap.view(f"map_{c}") for c in MAP_CHANNELS})
         if self._preview is not None:
@@ -152,6 +156,7 @@ class FrameOutputs:
         append_record(self.records_path, record)
         if self.usd is not None:
             self.usd.publish(frame)
+        self.write_ms.append((time.perf_counter() - t0) * 1e3)
 
     @staticmethod
     def _water(snap) -> dict:

@@ -101,20 +101,17 @@ class BackgroundWriter:
     def _loop(self) -> None:
         while True:
             job = self._jobs.get()
+            if job is None:
+                return
+            fn, args, on_done = job
             try:
-                if job is None:
-                    return
                 if self._error is None:   # after an error the remaining jobs are dropped
-                    fn, args, on_done = job
-                    try:
-                        fn(*args)
-                    finally:
-                        if on_done is not None:
-                            on_done()
+                    fn(*args)
             except BaseException as e:  # noqa: BLE001 - handed to the main thread
                 self._error = e
             finally:
-                self._jobs.task_done()
+                if on_done is not None:
+                    on_done()
 
     def check(self) -> None:
         """Raises :class:`WriterError` (from the writer's exception) if the writer stopped on one."""

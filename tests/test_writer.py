@@ -1,0 +1,145 @@
+"""The writer thread and host snapshots (foam_warp.io.writer), the frame records and the blow-up
+guard's checks (foam_warp.guard)."""
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+import warp as wp
+
+from foam_warp.io import manifest
+from foam_warp.io.writer import BackgroundWriter, HostSnapshots, WriterError
+
+
+def test_jobs_run_in_order_on_one_thread_and_close_joins():
+    seen, threads = [], set()
+    w = BackgroundWriter(depth=2)
+
+    def job(k):
+        time.sleep(0.002 * (k % 3))
+        seen.append(k)
+        threads.add(threading.current_thread().name)
+
+    for k in range(20):
+        w.submit(job, k)
+    w.close()
+    assert seen == list(range(20))
+    assert threads == {"foam_warp-writer"}
+    w.close()                        # idempotent
+    with pytest.raises(RuntimeError):
+        w.submit(job, 99)
+
+
+def test_queue_is_bounded():
+    release = threading.Event()
+    w = BackgroundWriter(depth=2)
+    w.submit(release.wait)           # the thread holds this one
+    w.submit(lambda: None)
+    w.submit(lambda: None)           # the queue is now full
+    t = threading.Thread(target=w.submit, args=(lambda: None,))
+    t.start()
+    t.join(timeout=0.3)
+    assert t.is_alive()              # a fourth submit waits for the writer
+    release.set()
+    t.join(timeout=5)
+    assert not t.is_alive()
+    w.close()
+
+
+def test_error_is_raised_on_the_submitting_thread_and_later_jobs_are_dropped():
+    done, released = [], []
+    w = BackgroundWriter(depth=2)
+
+    def fail():
+        raise OSError(28, "No space left on device")
+
+    w.submit(fail, on_done=lambda: released.append("a"))
+    w.submit(done.append, 1, on_done=lambda: released.append("b"))
+    with pytest.raises(WriterError, match="No space left") as info:
+        for _ in range(100):
+            w.submit(done.append, 2)
+            time.sleep(0.01)
+    assert isinstance(info.value.__cause__, OSError)
+    with pytest.raises(WriterError):
+        w.close()
+    assert done == [] and released == ["a", "b"]   # snapshots go back even when a job is dropped
+
+
+def test_snapshots_copy_the_device_state(device):
+    src = wp.array(np.arange(30, dtype=np.float32).reshape(10, 3), dtype=wp.vec3, device=device)
+    image = wp.array(np.arange(24, dtype=np.uint8).reshape(2, 4, 3), dtype=wp.uint8, device=device)
+    snaps = HostSnapshots({"x": src, "rgb": image}, device, slots=2)
+    w = BackgroundWriter()
+    a = snaps.acquire(w)
+    a.fill({"x": (src, 4), "rgb": (image, None)}, device)
+    src.fill_(wp.vec3(-1.0, -1.0, -1.0))         # the next frame overwrites the device arrays
+    image.zero_()
+    np.testing.assert_array_equal(a.view("x"), np.arange(12, dtype=np.float32).reshape(4, 3))
+    np.testing.assert_array_equal(a.view("rgb"), np.arange(24, dtype=np.uint8).reshape(2, 4, 3))
+    b = snaps.acquire(w)
+    assert b is not a and b.buffers["x"].device == wp.get_device("cpu")
+    assert b.buffers["x"].pinned == wp.get_device(device).is_cuda
+    snaps.release(a)
+    assert snaps.acquire(w) is a
+    w.close()
+
+
+def test_records_append_and_skip_a_torn_line(tmp_path):
+    path = tmp_path / manifest.RECORDS
+    for f in (1, 2, 3):
+        manifest.append_record(path, {"frame": f, "residual": np.float32(1.5), "bad": float("nan")})
+    assert [r["frame"] for r in manifest.read_records(path)] == [1, 2, 3]
+    assert manifest.read_records(path)[0] == {"frame": 1, "residual": 1.5, "bad": "NaN"}
+    with open(path, "a") as f:
+        f.write('{"frame": 4, "resi')           # a killed append
+    assert [r["frame"] for r in manifest.read_records(path)] == [1, 2, 3]
+    assert [r["frame"] for r in manifest.keep_records(path, 2)] == [1, 2]
+    assert path.read_text().count("\n") == 2 and manifest.read_records(tmp_path / "absent") == []
+
+
+TANK = """\
+name: tank
+time: {dt: 0.02, fps: 25, frames: 6}
+domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
+fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
+foam: {enabled: false}
+"""
+
+
+def test_guard_stops_on_non_finite_or_fast_water_and_reports_the_cap_once(tmp_path, device):
+    from foam_warp.guard import SPEED_FACTOR, BlowUp, BlowUpGuard
+    from foam_warp.scene.loader import load_scene
+    from foam_warp.sim.solver import MAX_SUBSTEPS, FlipSolver
+
+    (tmp_path / "tank.yaml").write_text(TANK)
+    scene = load_scene(tmp_path / "tank.yaml", [])
+    solver = FlipSolver(scene, device)
+    solver.step(0.02)
+    guard = BlowUpGuard(scene, solver, None, 1 / 25, 1 / 50)
+    assert guard.bound == pytest.approx(SPEED_FACTOR * max(guard.terms.values()))
+    assert guard.terms["substep_cap"] == pytest.approx(MAX_SUBSTEPS * scene.time.cfl * solver.grid.dx * 50)
+    guard.measure()
+    health = guard.read()
+    n = int(solver.water.particle_count.numpy()[0])
+    v = np.linalg.norm(solver.water.particle_v.numpy()[:n], axis=1)
+    assert v.max() > 0 and health["max_water_speed"] == pytest.approx(v.max(), rel=1e-6)
+    assert not health["water_nonfinite"]
+
+    ok = {"frame": 5, **health, "substeps": [1, 2]}
+    guard.check(ok)
+    with pytest.raises(BlowUp, match="frame 5: water speed") as info:
+        guard.check(dict(ok, max_water_speed=2 * guard.bound))
+    assert info.value.quantity == "water speed" and info.value.frame == 5
+    x = solver.water.particle_x.numpy()
+    x[3, 1] = np.nan
+    solver.water.particle_x.assign(x)
+    guard.measure()
+    with pytest.raises(BlowUp, match="not finite"):
+        guard.check({"frame": 6, **guard.read(), "substeps": [1]})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        guard.check(dict(ok, substeps=[MAX_SUBSTEPS] * 2))
+        guard.check(dict(ok, frame=6, substeps=[MAX_SUBSTEPS] * 2))
+        guard.check(dict(ok, frame=7, substeps=[MAX_SUBSTEPS, 3]))
+    assert len(caught) == 1 and "substep cap" in str(caught[0].message)
