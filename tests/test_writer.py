@@ -104,6 +104,7 @@ time: {dt: 0.02, fps: 25, frames: 6}
 domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
 fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
 foam: {enabled: false}
+denoiser: {kind: none}
 """
 
 
@@ -143,3 +144,30 @@ def test_guard_stops_on_non_finite_or_fast_water_and_reports_the_cap_once(tmp_pa
         guard.check(dict(ok, frame=6, substeps=[MAX_SUBSTEPS] * 2))
         guard.check(dict(ok, frame=7, substeps=[MAX_SUBSTEPS, 3]))
     assert len(caught) == 1 and "substep cap" in str(caught[0].message)
+
+
+def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
+    """The CUDA path (frame layers in worker processes, published in order), run on the CPU."""
+    from pxr import Sdf
+
+    from foam_warp.io import frame_output
+    from foam_warp.scene.loader import load_scene
+    from foam_warp.simulation import Simulation
+
+    scene_path = tmp_path / "tank.yaml"
+    scene_path.write_text(TANK)
+    layers = {}
+    for workers in (0, 2):
+        monkeypatch.setattr(frame_output, "layer_workers", lambda device, n=workers: n)
+        out = tmp_path / f"w{workers}"
+        sim = Simulation(load_scene(scene_path, [f"output.dir={out}"]), scene_path=scene_path, device="cpu")
+        sim.run()
+        recs = manifest.read_records(out / manifest.RECORDS)
+        assert [r["frame"] for r in recs] == list(range(1, 7))
+        assert Sdf.Layer.OpenAsAnonymous(str(out / "tank.usda")).endTimeCode == 6
+        layers[workers] = [Sdf.Layer.OpenAsAnonymous(str(out / "frames" / f"{f:04d}.usdc")) for f in range(1, 7)]
+    path = Sdf.Path("/World/Water.positions")
+    for a, b in zip(layers[0], layers[2]):
+        t = a.ListTimeSamplesForPath(path)
+        assert t == b.ListTimeSamplesForPath(path) and len(t) == 1
+        assert np.array_equal(np.asarray(a.QueryTimeSample(path, t[0])), np.asarray(b.QueryTimeSample(path, t[0])))

@@ -9,10 +9,19 @@ time to the frame. So nothing names a frame whose files are not complete, and af
 root and the records end at the last complete frame (a kill between the append and the root's
 rename leaves the records one frame ahead; both name complete files).
 
+On CUDA the frame layers are built and exported by ``LAYER_WORKERS`` worker processes, several
+frames at once: pxr holds the GIL while it converts arrays and exports a layer (tens of ms per
+million particles), which in the simulation's process would stall the thread that launches the
+simulation's kernels. The writer thread copies the frame's arrays out of the snapshot, hands them
+to a worker and publishes the frames strictly in order as their layers complete. On the CPU,
+where the simulation runs its kernels on the cores the workers would need, the writer thread
+writes the layers itself.
+
 Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to.
 """
 from __future__ import annotations
 
+import collections
 import time
 from pathlib import Path
 
@@ -22,11 +31,19 @@ from .exr import MAP_CHANNELS
 from .manifest import RECORDS, append_record
 from .writer import BackgroundWriter, HostSnapshots
 
+LAYER_WORKERS = 4
+"""Worker processes writing USD frame layers on CUDA (see the module docstring)."""
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
 """USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
 WATER_ARRAYS = {"water_x": "particle_x", "water_v": "particle_v", "water_id": "particle_id"}
 FOAM_ARRAYS = {"foam_x": "foam_x", "foam_v": "foam_v", "foam_id": "foam_id", "foam_kind": "foam_kind",
                "foam_age": "foam_age", "foam_lifetime": "foam_lifetime"}
+
+
+def layer_workers(device) -> int:
+    """Worker processes for the USD frame layers of a run on ``device``: ``LAYER_WORKERS`` on a
+    GPU, none on the CPU."""
+    return LAYER_WORKERS if device.is_cuda else 0
 
 
 def per_frame_files(output, name: str, checkpoints: bool) -> list[str]:
@@ -78,6 +95,18 @@ class FrameOutputs:
         if not self.output.usd:     # only what the files written need
             templates = {k: v for k, v in templates.items() if k.startswith(("map_", "preview"))}
         self.usd = self._open_usd(resume_frame) if self.output.usd else None
+        self._pool = None
+        workers = layer_workers(self.device) if self.usd is not None else 0
+        if workers:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from .usd_layer import ignore_signals
+
+            self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=ignore_signals)
+        self._max_inflight = max(workers, 1)
+        self._inflight: collections.deque = collections.deque()   # (frame, layer future or None, record, t0)
         if resume_frame is not None:   # after the root stopped naming the frames past the checkpoint
             from .outdir import earlier_run, remove_run_files
 
@@ -86,7 +115,7 @@ class FrameOutputs:
         self.snapshots = HostSnapshots(templates, self.device)
         self.writer = BackgroundWriter()
         self.write_ms: list[float] = []
-        """Wall time of each frame's files on the writer thread, ms."""
+        """Per frame, ms from the writer thread taking the frame to publishing it."""
 
     def _open_usd(self, resume_frame):
         from .usd import UsdWriter
@@ -137,10 +166,20 @@ class FrameOutputs:
         self.writer.submit(write_checkpoint, self.out_dir, frame, state)
 
     def close(self) -> None:
-        """Writes every queued frame, joins the writer thread; re-raises its error."""
-        self.writer.close()
-        if self.usd is not None:
-            self.usd.close()
+        """Writes every queued frame, joins the writer thread and the layer workers; re-raises
+        the first error."""
+        try:
+            if not self.writer.closed:
+                try:
+                    self.writer.submit(self._publish, None)
+                finally:
+                    self.writer.close()
+            self.writer.check()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+            if self.usd is not None:
+                self.usd.close()
 
     # --- on the writer thread ---
     def _write(self, frame: int, snap, transforms: list, record: dict) -> None:
@@ -151,12 +190,36 @@ class FrameOutputs:
             from .preview import write_preview
 
             write_preview(self.out_dir / "preview" / f"{frame:04d}.png", snap.view("preview"))
+        layer = None
         if self.usd is not None:
-            self.usd.write_layer(frame, self._water(snap), self._foam(snap), transforms)
-        append_record(self.records_path, record)
-        if self.usd is not None:
-            self.usd.publish(frame)
-        self.write_ms.append((time.perf_counter() - t0) * 1e3)
+            water, foam = self._water(snap), self._foam(snap)
+            if self._pool is None:
+                self.usd.write_layer(frame, water, foam, transforms)
+            else:            # copies: the snapshot goes back when this job returns
+                from .usd_layer import write_frame_layer
+
+                water = {k: v.copy() for k, v in water.items()}
+                foam = None if foam is None else {k: v.copy() for k, v in foam.items()}
+                layer = self._pool.submit(write_frame_layer, self.usd.layer_spec, frame, water, foam, transforms)
+        self._inflight.append((frame, layer, record, t0))
+        self._publish(len(self._inflight) - self._max_inflight)
+
+    def _publish(self, at_least: int | None) -> None:
+        """Publishes the oldest frames whose layers are complete, waiting for the oldest
+        ``at_least`` of them (None: all, at close): the record first, then the root's end time."""
+        while self._inflight:
+            frame, layer, record, t0 = self._inflight[0]
+            if layer is not None:
+                if at_least is not None and at_least <= 0 and not layer.done():
+                    return
+                layer.result()          # a worker's error is the writer's error
+            self._inflight.popleft()
+            append_record(self.records_path, record)
+            if self.usd is not None:
+                self.usd.publish(frame)
+            self.write_ms.append((time.perf_counter() - t0) * 1e3)
+            if at_least is not None:
+                at_least -= 1
 
     @staticmethod
     def _water(snap) -> dict:

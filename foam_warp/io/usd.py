@@ -45,22 +45,21 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
-from .atomic import atomic_output_path, remove_stale_temps
+from .atomic import remove_stale_temps
+from .usd_layer import (FOAM, FOAM_ATTRS, INSTANCER_ATTRS, SOLIDS, TRANSFORM_OP, WATER, WORLD, LayerSpec, _T,
+                        export_layer, frame_file_name, instancer_extent, over, set_time_metadata, usd_matrix,
+                        write_frame_layer)
+
+__all__ = ["UsdWriter", "frame_file_name", "instancer_extent", "scan_frames", "usd_matrix"]
 
 FRAMES_DIR = "frames"
 CLIP_MANIFEST = "manifest.usda"
 CLIP_TEMPLATE = "####.usdc"   # USD pads the frame number to the count of '#': frame_file_name
-WORLD = Sdf.Path("/World")
-WATER = WORLD.AppendChild("Water")
-FOAM = WORLD.AppendChild("Foam")
-SOLIDS = WORLD.AppendChild("Solids")
 CAMERA = WORLD.AppendChild("Camera")
-TRANSFORM_OP = "xformOp:transform"
 CAMERA_KEYS = ("focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range")
 
 WATER_COLOR = (0.8, 0.5, 0.3)
@@ -68,21 +67,7 @@ FOAM_COLOR = (1.0, 1.0, 1.0)
 SOLID_COLOR = (0.55, 0.55, 0.6)
 
 _FRAME_RE = re.compile(r"^(\d{4,})\.usdc$")
-_T = Sdf.ValueTypeNames
-INSTANCER_ATTRS = (
-    ("positions", _T.Point3fArray),
-    ("velocities", _T.Vector3fArray),
-    ("ids", _T.Int64Array),
-    ("protoIndices", _T.IntArray),
-    ("extent", _T.Float3Array),
-)
-FOAM_ATTRS = INSTANCER_ATTRS + (("scales", _T.Float3Array),)
-_ATTR_TYPES = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 
-
-def frame_file_name(frame: int) -> str:
-    """``frames/`` file name of a frame: its number zero-padded to 4 digits, ``.usdc``."""
-    return f"{frame:04d}.usdc"
 
 
 def scan_frames(frames_dir: str | Path) -> dict[int, str]:
@@ -97,19 +82,6 @@ def scan_frames(frames_dir: str | Path) -> dict[int, str]:
     return dict(sorted(found.items()))
 
 
-def usd_matrix(m, what: str) -> Gf.Matrix4d:
-    """A column-vector world matrix (numpy 4x4, translation in ``m[:3, 3]``) as USD's Matrix4d."""
-    a = np.asarray(m, dtype=np.float64)
-    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{what}: expected a finite 4x4 matrix, got shape {a.shape}")
-    if not np.allclose(a[3], (0.0, 0.0, 0.0, 1.0), atol=1e-9):
-        raise ValueError(
-            f"{what}: expected a world matrix acting on column vectors (translation in m[:3, 3], "
-            f"last row (0, 0, 0, 1)), got last row {a[3].tolist()}; a USD-style (row-vector) "
-            "matrix must be transposed first")
-    return Gf.Matrix4d(a.T.tolist())
-
-
 def _prim_name(name: str, taken: set[str]) -> str:
     base = Tf.MakeValidIdentifier(str(name))
     out, k = base, 1
@@ -117,62 +89,6 @@ def _prim_name(name: str, taken: set[str]) -> str:
         out, k = f"{base}_{k}", k + 1
     taken.add(out)
     return out
-
-
-def _points(arrays: dict, key: str, n: int, what: str) -> np.ndarray:
-    if key not in arrays:
-        raise KeyError(f"{what}: missing array '{key}'")
-    a = np.asarray(arrays[key])
-    if a.shape != (n, 3):
-        raise ValueError(f"{what}.{key}: expected shape ({n}, 3), got {a.shape}")
-    a = np.ascontiguousarray(a, dtype=np.float32)
-    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):  # min/max propagate NaN: one fast pass
-        bad = int(np.count_nonzero(~np.isfinite(a).all(axis=1)))
-        raise ValueError(f"{what}.{key}: {bad} of {n} rows are not finite")
-    return a
-
-
-def _vector(arrays: dict, key: str, n: int, dtype, what: str) -> np.ndarray:
-    if key not in arrays:
-        raise KeyError(f"{what}: missing array '{key}'")
-    a = np.asarray(arrays[key])
-    if a.shape != (n,):
-        raise ValueError(f"{what}.{key}: expected shape ({n},), got {a.shape}")
-    return np.ascontiguousarray(a, dtype=dtype)
-
-
-def _scales(arrays: dict, n: int, what: str) -> np.ndarray:
-    if arrays.get("scales") is None:
-        return np.ones((n, 3), np.float32)
-    a = np.asarray(arrays["scales"], dtype=np.float32)
-    if a.shape == (n,):
-        a = np.repeat(a[:, None], 3, axis=1)
-    if a.shape != (n, 3):
-        raise ValueError(f"{what}.scales: expected shape ({n},) or ({n}, 3), got {np.shape(arrays['scales'])}")
-    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):
-        raise ValueError(f"{what}.scales: not finite")
-    return np.ascontiguousarray(a)
-
-
-def instancer_extent(positions: np.ndarray, radius: float, scales: np.ndarray | None = None) -> np.ndarray:
-    """(2, 3) float32 bounds of spheres of ``radius`` (times per-instance ``scales``) at ``positions``.
-
-    Equals ``UsdGeom.PointInstancer.ComputeExtentAtTime`` for sphere prototypes of that
-    radius; with no instances it is USD's empty range (+FLT_MAX, -FLT_MAX), which is what
-    UsdGeom computes for an empty instancer.
-    """
-    if len(positions) == 0:
-        big = np.finfo(np.float32).max
-        return np.array([[big] * 3, [-big] * 3], np.float32)
-    r = np.float32(radius)
-    if scales is None:
-        lo, hi, pad = positions, positions, r
-    else:
-        half = np.abs(scales) * r
-        lo, hi, pad = positions - half, positions + half, np.float32(0)
-    # Column by column: numpy's axis-0 reduction of an (N, 3) array is ~40x slower.
-    return np.array([[lo[:, k].min() - pad for k in range(3)],
-                     [hi[:, k].max() + pad for k in range(3)]], np.float32)
 
 
 class UsdWriter:
@@ -218,6 +134,8 @@ class UsdWriter:
         self.last_complete = self.start_frame - 1   # frames start_frame..last_complete are on disk
         self._pending: set[int] = set()              # written beyond a gap
 
+        self.layer_spec = LayerSpec(str(self.frames_dir), self.fps, self.start_frame, tuple(self.solid_names),
+                                    tuple(self.foam_kinds), self.water_radius, self.foam_radius)
         self._camera = self._check_camera(camera)
         topology = self._topology_stage(solids)     # validates every input before touching a file
 
@@ -231,7 +149,7 @@ class UsdWriter:
             stale = [name for f, name in found.items() if f > self.last_complete]
         else:
             stale = list(found.values())
-        self._export(topology.GetRootLayer(), self.topology_path)
+        export_layer(topology.GetRootLayer(), self.topology_path)
         self._write_clip_manifest()
         self._write_root()
         for file_name in stale:   # after the new root stopped naming them
@@ -267,24 +185,14 @@ class UsdWriter:
             "transform": usd_matrix(to_world, "camera_to_world"),
         }
 
-    def _set_time_metadata(self, layer: Sdf.Layer) -> None:
-        layer.timeCodesPerSecond = self.fps
-        layer.framesPerSecond = self.fps
-
     def _set_stage_metadata(self, layer: Sdf.Layer) -> None:
         """The stage metadata, on ``layer`` itself: viewers read it from the root layer only."""
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
         layer.defaultPrim = WORLD.name
-        self._set_time_metadata(layer)
+        set_time_metadata(layer, self.fps)
         layer.startTimeCode = self.start_frame
         layer.endTimeCode = max(self.start_frame, self.last_complete)
-
-    @staticmethod
-    def _export(layer: Sdf.Layer, path: Path) -> None:
-        with atomic_output_path(path) as tmp:
-            if not layer.Export(str(tmp)):
-                raise OSError(f"USD could not write {tmp}")
 
     def _define_instancer(self, stage: Usd.Stage, path: Sdf.Path, prototypes: list[tuple[str, float, tuple]],
                           scales: bool) -> None:
@@ -349,32 +257,23 @@ class UsdWriter:
 
     def _write_clip_manifest(self) -> None:
         layer = Sdf.Layer.CreateAnonymous(".usda")
-        self._set_time_metadata(layer)
+        set_time_metadata(layer, self.fps)
         for path, attrs in self._animated():
-            spec = self._over(layer, path)
+            spec = over(layer, path)
             for attr_name, type_name in attrs:
                 Sdf.AttributeSpec(spec, attr_name, type_name, Sdf.VariabilityVarying)
-        self._export(layer, self.frames_dir / CLIP_MANIFEST)
+        export_layer(layer, self.frames_dir / CLIP_MANIFEST)
 
     def _animated(self) -> list[tuple[Sdf.Path, tuple]]:
         out = [(WATER, INSTANCER_ATTRS), (FOAM, FOAM_ATTRS)]
         out += [(SOLIDS.AppendChild(n), ((TRANSFORM_OP, _T.Matrix4d),)) for n in self.solid_names]
         return out
 
-    @staticmethod
-    def _over(layer: Sdf.Layer, path: Sdf.Path) -> Sdf.PrimSpec:
-        spec = layer.GetPrimAtPath(path)
-        if spec is None:
-            parent = layer.pseudoRoot if path.GetParentPath() == Sdf.Path.absoluteRootPath \
-                else UsdWriter._over(layer, path.GetParentPath())
-            spec = Sdf.PrimSpec(parent, path.name, Sdf.SpecifierOver)
-        return spec
-
     def _write_root(self) -> None:
         layer = Sdf.Layer.CreateAnonymous(f"{self.name}.usda")
         self._set_stage_metadata(layer)
         layer.subLayerPaths.append(f"./{self.topology_path.name}")
-        world = self._over(layer, WORLD)
+        world = over(layer, WORLD)
         if self.last_complete >= self.start_frame:
             world.SetInfo("clips", {"default": {
                 "templateAssetPath": f"./{FRAMES_DIR}/{CLIP_TEMPLATE}",
@@ -384,7 +283,7 @@ class UsdWriter:
                 "primPath": WORLD.pathString,
                 "manifestAssetPath": Sdf.AssetPath(f"./{FRAMES_DIR}/{CLIP_MANIFEST}"),
             }})
-        self._export(layer, self.root_path)
+        export_layer(layer, self.root_path)
 
     def write_frame(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
         """Writes frame ``frame``'s layer (:meth:`write_layer`), then :meth:`publish`-es it."""
@@ -407,66 +306,11 @@ class UsdWriter:
             self._write_root()
 
     def write_layer(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
-        """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc``; the root does not
-        name it until :meth:`publish`.
-
-        ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64.
-        ``foam``: positions (M, 3), velocities (M, 3), ids (M,) int64, kinds (M,) int32 indexing
-        ``foam_kinds``, scales (M,) or (M, 3) (optional, default 1); ``None`` means no foam
-        (empty arrays are written). ``solid_transforms``: one 4x4 world matrix per solid.
-        Writing a frame that exists replaces it.
-        """
+        """Writes frame ``frame``'s layer (``usd_layer.write_frame_layer``: arrays, shapes and
+        units there); the root does not name it until :meth:`publish`."""
         if self.closed:
             raise RuntimeError(f"UsdWriter for {self.root_path} is closed")
-        frame = int(frame)
-        if frame < self.start_frame:
-            raise ValueError(f"frame must be >= start_frame {self.start_frame}, got {frame}")
-        if len(solid_transforms) != len(self.solid_names):
-            raise ValueError(f"expected {len(self.solid_names)} solid transforms, got {len(solid_transforms)}")
-        layer = Sdf.Layer.CreateAnonymous(".usdc")
-        self._set_time_metadata(layer)
-        t = float(frame)
-
-        n = len(np.asarray(water["positions"]))
-        pos = _points(water, "positions", n, "water")
-        self._samples(layer, WATER, t, {
-            "positions": Vt.Vec3fArray.FromNumpy(pos),
-            "velocities": Vt.Vec3fArray.FromNumpy(_points(water, "velocities", n, "water")),
-            "ids": Vt.Int64Array.FromNumpy(_vector(water, "ids", n, np.int64, "water")),
-            "protoIndices": Vt.IntArray(n),
-            "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(pos, self.water_radius)),
-        })
-
-        foam = foam if foam is not None else {}
-        m = len(np.asarray(foam["positions"])) if "positions" in foam else 0
-        if m == 0:
-            foam = {"positions": np.zeros((0, 3), np.float32), "velocities": np.zeros((0, 3), np.float32),
-                    "ids": np.zeros(0, np.int64), "kinds": np.zeros(0, np.int32)}
-        fpos = _points(foam, "positions", m, "foam")
-        kinds = _vector(foam, "kinds", m, np.int32, "foam")
-        if m and (kinds.min() < 0 or kinds.max() >= len(self.foam_kinds)):
-            raise ValueError(f"foam.kinds must lie in [0, {len(self.foam_kinds)}), got [{kinds.min()}, {kinds.max()}]")
-        scales = _scales(foam, m, "foam")
-        self._samples(layer, FOAM, t, {
-            "positions": Vt.Vec3fArray.FromNumpy(fpos),
-            "velocities": Vt.Vec3fArray.FromNumpy(_points(foam, "velocities", m, "foam")),
-            "ids": Vt.Int64Array.FromNumpy(_vector(foam, "ids", m, np.int64, "foam")),
-            "protoIndices": Vt.IntArray.FromNumpy(kinds),
-            "scales": Vt.Vec3fArray.FromNumpy(scales),
-            "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(fpos, self.foam_radius, scales)),
-        })
-
-        for prim_name, m4 in zip(self.solid_names, solid_transforms):
-            self._samples(layer, SOLIDS.AppendChild(prim_name), t,
-                          {TRANSFORM_OP: usd_matrix(m4, f"solid '{prim_name}' transform")})
-
-        self._export(layer, self.frames_dir / frame_file_name(frame))
-
-    def _samples(self, layer: Sdf.Layer, path: Sdf.Path, t: float, values: dict[str, Any]) -> None:
-        spec = self._over(layer, path)
-        for attr_name, value in values.items():
-            Sdf.AttributeSpec(spec, attr_name, _ATTR_TYPES[attr_name], Sdf.VariabilityVarying)
-            layer.SetTimeSample(path.AppendProperty(attr_name), t, value)
+        write_frame_layer(self.layer_spec, frame, water, foam, solid_transforms)
 
     def close(self) -> None:
         """Refuses further frames (idempotent); the root already ends at the last complete frame."""

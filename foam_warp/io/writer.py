@@ -113,6 +113,10 @@ class BackgroundWriter:
                 if on_done is not None:
                     on_done()
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def check(self) -> None:
         """Raises :class:`WriterError` (from the writer's exception) if the writer stopped on one."""
         if self._error is not None:
