@@ -214,7 +214,6 @@ class Simulation:
 
             if isinstance(e, BlowUp):
                 self.status = "blew_up"
-                self.frame_records.pop()
             elif not isinstance(e, KeyboardInterrupt):
                 self.status = "failed"
             raise
@@ -222,8 +221,9 @@ class Simulation:
             if outputs is not None:
                 try:
                     outputs.close()
-                finally:
+                finally:   # the manifest describes the frames written, not those simulated
                     self.writer_ms = outputs.write_ms
+                    self.frame_records = [r for r in self.frame_records if r["frame"] <= outputs.last_published]
                     self._write_manifest()
         return self.frame_records
 

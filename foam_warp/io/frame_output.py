@@ -114,6 +114,7 @@ class FrameOutputs:
                              keep_usd_frames=True)
         self.snapshots = HostSnapshots(templates, self.device)
         self.writer = BackgroundWriter()
+        self.last_published = resume_frame or 0
         self.write_ms: list[float] = []
         """Per frame, ms from the writer thread taking the frame to publishing it."""
 
@@ -217,6 +218,7 @@ class FrameOutputs:
             append_record(self.records_path, record)
             if self.usd is not None:
                 self.usd.publish(frame)
+            self.last_published = frame
             self.write_ms.append((time.perf_counter() - t0) * 1e3)
             if at_least is not None:
                 at_least -= 1
