@@ -86,9 +86,11 @@ def assert_truthful(out, name):
         assert (Path(out) / "frames" / f"{f:04d}.usdc").is_file()
 
 
-def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path):
+def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
+    """Bitwise on the CPU; on CUDA (float atomics) the water within 1e-5 m with the same ids."""
     frames = 40
-    args = [DAM, *SMALL, "--frames", frames, "--set", "output.checkpoint_every=4"]
+    small = [a if a != "cpu" else device for a in SMALL]
+    args = [DAM, *small, "--frames", frames, "--set", "output.checkpoint_every=4"]
     ref = cli(*args, "--out", "ref", cwd=tmp_path)
     assert ref.returncode == 0, ref.stderr
 
@@ -117,16 +119,22 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path):
         a = frame_arrays(tmp_path / "ref" / "frames" / f"{f:04d}.usdc")
         b = frame_arrays(run / "frames" / f"{f:04d}.usdc")
         assert a.keys() == b.keys()
-        for key in a:
-            assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), (f, key)
+        if device == "cpu":
+            for key in a:
+                assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), (f, key)
+        else:
+            water = "/World/Water"
+            assert np.array_equal(a[(water, "ids")], b[(water, "ids")]), f
+            np.testing.assert_allclose(b[(water, "positions")], a[(water, "positions")], rtol=0, atol=1e-5)
         foam_seen += len(a[("/World/Foam", "ids")])
     assert foam_seen > 0                 # the foam was compared too
-    for r_ref, r_run in zip(records(tmp_path / "ref"), records(run)):
-        assert r_ref["particles"] == r_run["particles"] and r_ref["foam"] == r_run["foam"]
+    if device == "cpu":
+        for r_ref, r_run in zip(records(tmp_path / "ref"), records(run)):
+            assert r_ref["particles"] == r_run["particles"] and r_ref["foam"] == r_run["foam"]
 
     changed = cli(*args, "--out", "run", "--resume", "--set", "fluid.flip_ratio=0.9", cwd=tmp_path)
     assert changed.returncode == 2 and "Traceback" not in changed.stderr
-    assert "fluid.flip_ratio (0.95 -> 0.9)" in changed.stderr or "fluid.flip_ratio" in changed.stderr, changed.stderr
+    assert "fluid.flip_ratio (" in changed.stderr and "-> 0.9)" in changed.stderr, changed.stderr
 
 
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])

@@ -51,7 +51,8 @@ class Snapshot:
                 if n:
                     wp.copy(dst, src, count=n)
             self.counts[name] = n
-        self.event = wp.record_event() if wp.get_device(device).is_cuda else None
+        device = wp.get_device(device)
+        self.event = wp.get_stream(device).record_event() if device.is_cuda else None
 
     def view(self, name: str):
         """The copied rows of ``name`` as a NumPy view of the host buffer (valid until released).

@@ -431,7 +431,8 @@ class OutputConfig(_Model):
     usd: bool = Field(True, description="write the USD cache")
     maps: bool = Field(False, description="write maps/NNNN.exr per frame")
     preview: bool = Field(False, description="write preview/NNNN.png per frame")
-    checkpoint_every: int = Field(0, ge=0, description="frames between restart checkpoints; 0 for none")
+    checkpoint_every: int = Field(10, ge=0, description="frames between restart checkpoints for --resume (the whole "
+                                  "state, about the simulation's device memory; only the newest is kept); 0 for none")
 
 
 class Scene(_Model):
