@@ -2,7 +2,8 @@
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
 memory and output folders it may not write into (``foam_warp.io.outdir``), then runs the
-simulation with a progress bar. Exit codes: 0 done; 2 a mistake in the input (``error:
+simulation with a progress bar. Exit codes: 0 done; 1 writing an output failed (one line, the
+frames written before stay valid); 2 a mistake in the input (``error:
 <message>``, one line); 3 the simulation blew up (one line naming the frame and the quantity;
 the cache ends at the frame before); 130 interrupted (Ctrl-C) and 143 terminated (SIGTERM),
 both after writing every frame already simulated.
@@ -20,6 +21,7 @@ from .device import check_memory_fit, resolve_device
 from .scene.errors import UserError
 from .scene.loader import load_scene
 
+EXIT_WRITE_FAILED = 1
 EXIT_USER_ERROR = 2
 EXIT_BLOW_UP = 3
 EXIT_INTERRUPTED = 130
@@ -57,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from .guard import BlowUp
+    from .io.writer import WriterError
 
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     warnings.showwarning = _show_warning
@@ -68,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     except BlowUp as e:
         print(f"error: blow-up: {e}", file=sys.stderr)
         return EXIT_BLOW_UP
+    except WriterError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
     except Terminated:
         print("terminated", file=sys.stderr)
         return EXIT_TERMINATED

@@ -221,6 +221,10 @@ class Simulation:
             if outputs is not None:
                 try:
                     outputs.close()
+                except BaseException:
+                    if self.status == "complete":
+                        self.status = "failed"
+                    raise
                 finally:   # the manifest describes the frames written, not those simulated
                     self.writer_ms = outputs.write_ms
                     self.frame_records = [r for r in self.frame_records if r["frame"] <= outputs.last_published]

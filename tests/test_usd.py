@@ -161,6 +161,29 @@ def test_every_frame_round_trips(tmp_path):
     xf = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Solids/box"))
     mats = [np.asarray(xf.ComputeLocalToWorldTransform(Usd.TimeCode(f))) for f in COUNTS]
     assert not np.allclose(mats[0], mats[1]) and not np.allclose(mats[1], mats[2])
+    # The template clips resolve to frames/k.usdc for frame k, and nothing else.
+    clips = Usd.ClipsAPI(stage.GetPrimAtPath("/World"))
+    assert clips.GetClipTemplateAssetPath() == "./frames/####.usdc"
+    resolved = [Path(a.resolvedPath) for a in clips.ComputeClipAssetPaths()]
+    assert resolved == [(tmp_path / "frames" / f"{f:04d}.usdc").resolve() for f in COUNTS]
+
+
+def test_root_has_a_constant_size(tmp_path):
+    """The root names its clips by a template: frame 10 and frame 200 cost the same root."""
+    w = make_writer(tmp_path)
+    water, _ = frame_data(1)
+    sizes = {}
+    for f in range(1, 201):
+        w.write_frame(f, water, None, [solid_matrix(f)])
+        if f in (10, 99, 200):
+            sizes[f] = len((tmp_path / "scene.usda").read_text())
+    w.close()
+    assert sizes[200] - sizes[10] <= 2        # one more digit in each of the two end times
+    stage = open_stage(tmp_path)
+    assert stage.GetEndTimeCode() == 200.0
+    positions = stage.GetPrimAtPath("/World/Water").GetAttribute("positions")
+    assert positions.GetResolveInfo(Usd.TimeCode(137)).GetSource() == Usd.ResolveInfoSourceValueClips
+    np.testing.assert_array_equal(np.asarray(positions.Get(Usd.TimeCode(137))), water["positions"])
 
 
 def test_prototypes_and_camera(tmp_path):
