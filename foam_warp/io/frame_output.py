@@ -12,8 +12,10 @@ rename leaves the records one frame ahead; both name complete files).
 On CUDA the frame layers are built and exported by ``LAYER_WORKERS`` worker processes, several
 frames at once: pxr holds the GIL while it converts arrays and exports a layer (tens of ms per
 million particles), which in the simulation's process would stall the thread that launches the
-simulation's kernels. The writer thread copies the frame's arrays out of the snapshot, hands them
-to a worker and publishes the frames strictly in order as their layers complete. On the CPU,
+simulation's kernels. The writer thread copies the frame's arrays out of the snapshot into one
+shared-memory block per worker (:mod:`foam_warp.io.shm`; a pipe would take hundreds of ms per
+frame), hands the block to a worker and publishes the frames strictly in order as their layers
+complete. Without shared memory (an OSError creating it) the writer thread writes the layers. On the CPU,
 where the simulation runs its kernels on the cores the workers would need, the writer thread
 writes the layers itself.
 
@@ -96,17 +98,13 @@ class FrameOutputs:
             templates = {k: v for k, v in templates.items() if k.startswith(("map_", "preview"))}
         self.usd = self._open_usd(resume_frame) if self.output.usd else None
         self._pool = None
+        self._blocks: collections.deque = collections.deque()      # free shared-memory blocks
+        self._all_blocks: list = []
         workers = layer_workers(self.device) if self.usd is not None else 0
         if workers:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            from .usd_layer import ignore_signals
-
-            self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=ignore_signals)
+            self._start_workers(workers, templates)
         self._max_inflight = max(workers, 1)
-        self._inflight: collections.deque = collections.deque()   # (frame, layer future or None, record, t0)
+        self._inflight: collections.deque = collections.deque()   # (frame, layer future or None, record, t0, block)
         if resume_frame is not None:   # after the root stopped naming the frames past the checkpoint
             from .outdir import earlier_run, remove_run_files
 
@@ -117,6 +115,32 @@ class FrameOutputs:
         self.last_published = resume_frame or 0
         self.write_ms: list[float] = []
         """Per frame, ms from the writer thread taking the frame to publishing it."""
+
+    def _start_workers(self, workers: int, templates: dict) -> None:
+        """The layer-writing processes and one shared-memory block per process (sized for the
+        particle arrays at capacity); none, and the layers written here, if shared memory fails."""
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .shm import SharedBlock
+        from .usd_layer import ignore_signals
+
+        # The particle arrays at capacity: foam kinds and scales take the bytes of its ages and lifetimes.
+        size = sum(a.capacity for k, a in templates.items() if k.startswith(("water_", "foam_"))) + 64 * len(templates)
+        try:
+            self._all_blocks = [SharedBlock(size) for _ in range(workers)]
+        except OSError as e:
+            import warnings
+
+            warnings.warn(f"no shared memory for the USD writer processes ({e}); writing the layers in the "
+                          "simulation's process", RuntimeWarning, stacklevel=3)
+            for b in self._all_blocks:
+                b.close()
+            self._all_blocks = []
+            return
+        self._blocks.extend(self._all_blocks)
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=ignore_signals)
 
     def _open_usd(self, resume_frame):
         from .usd import UsdWriter
@@ -179,6 +203,8 @@ class FrameOutputs:
         finally:
             if self._pool is not None:
                 self._pool.shutdown(wait=True, cancel_futures=True)
+            for block in self._all_blocks:
+                block.close()
             if self.usd is not None:
                 self.usd.close()
 
@@ -191,29 +217,35 @@ class FrameOutputs:
             from .preview import write_preview
 
             write_preview(self.out_dir / "preview" / f"{frame:04d}.png", snap.view("preview"))
-        layer = None
+        layer = block = None
         if self.usd is not None:
             water, foam = self._water(snap), self._foam(snap)
             if self._pool is None:
                 self.usd.write_layer(frame, water, foam, transforms)
-            else:            # copies: the snapshot goes back when this job returns
-                from .usd_layer import write_frame_layer
+            else:            # copied into shared memory: the snapshot goes back when this job returns
+                from .usd_layer import write_shared_frame_layer
 
-                water = {k: v.copy() for k, v in water.items()}
-                foam = None if foam is None else {k: v.copy() for k, v in foam.items()}
-                layer = self._pool.submit(write_frame_layer, self.usd.layer_spec, frame, water, foam, transforms)
-        self._inflight.append((frame, layer, record, t0))
+                while not self._blocks:
+                    self._publish(1)
+                block = self._blocks.popleft()
+                arrays = {f"water.{k}": v for k, v in water.items()}
+                arrays |= {f"foam.{k}": v for k, v in (foam or {}).items()}
+                layout = block.put(arrays)
+                layer = self._pool.submit(write_shared_frame_layer, self.usd.layer_spec, frame, block.name, layout,
+                                          transforms)
+        self._inflight.append((frame, layer, record, t0, block))
         self._publish(len(self._inflight) - self._max_inflight)
 
     def _publish(self, at_least: int | None) -> None:
         """Publishes the oldest frames whose layers are complete, waiting for the oldest
         ``at_least`` of them (None: all, at close): the record first, then the root's end time."""
         while self._inflight:
-            frame, layer, record, t0 = self._inflight[0]
+            frame, layer, record, t0, block = self._inflight[0]
             if layer is not None:
                 if at_least is not None and at_least <= 0 and not layer.done():
                     return
                 layer.result()          # a worker's error is the writer's error
+                self._blocks.append(block)
             self._inflight.popleft()
             append_record(self.records_path, record)
             if self.usd is not None:

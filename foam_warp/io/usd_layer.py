@@ -212,3 +212,14 @@ def _samples(layer: Sdf.Layer, path: Sdf.Path, t: float, values: dict[str, Any])
     for attr_name, value in values.items():
         Sdf.AttributeSpec(spec, attr_name, _ATTR_TYPES[attr_name], Sdf.VariabilityVarying)
         layer.SetTimeSample(path.AppendProperty(attr_name), t, value)
+
+
+def write_shared_frame_layer(spec: LayerSpec, frame: int, shm_name: str, layout: dict, solid_transforms: list) -> None:
+    """:func:`write_frame_layer` in a worker process, its arrays (``water.*``, ``foam.*``) read in
+    place from the shared-memory segment ``shm_name`` (:mod:`foam_warp.io.shm`)."""
+    from .shm import arrays_from
+
+    arrays = arrays_from(shm_name, layout)
+    water = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("water.")}
+    foam = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("foam.")} or None
+    write_frame_layer(spec, frame, water, foam, solid_transforms)
