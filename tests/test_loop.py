@@ -158,6 +158,13 @@ def test_resume_needs_an_earlier_run_with_a_checkpoint(tmp_path):
     assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0
     r = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", cwd=tmp_path)
     assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+    both = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", "--overwrite", cwd=tmp_path)
+    assert both.returncode == 2 and "exclude each other" in both.stderr
+    every = ["--set", "output.checkpoint_every=4"]
+    assert cli("tank.yaml", "--device", "cpu", "--out", "gap", *every, cwd=tmp_path).returncode == 0
+    (tmp_path / "gap" / "frames" / "0003.usdc").unlink()
+    r = cli("tank.yaml", "--device", "cpu", "--out", "gap", "--resume", *every, cwd=tmp_path)
+    assert r.returncode == 2 and "frame 3 " in r.stderr and "is missing" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("strength", [1e10, 1e20])

@@ -186,9 +186,15 @@ class FrameOutputs:
 
     def submit_checkpoint(self, frame: int, state: dict[str, np.ndarray]) -> None:
         """Queues the checkpoint of ``frame`` (host arrays, see :mod:`foam_warp.checkpoint`)."""
+        self.writer.submit(self._checkpoint, frame, state)
+
+    def _checkpoint(self, frame: int, state: dict[str, np.ndarray]) -> None:
+        """On the writer thread: publishes every frame up to ``frame`` first, so that a checkpoint
+        on disk always follows complete frames (``--resume`` keeps them)."""
         from ..checkpoint import write_checkpoint
 
-        self.writer.submit(write_checkpoint, self.out_dir, frame, state)
+        self._publish(None)
+        write_checkpoint(self.out_dir, frame, state)
 
     def close(self) -> None:
         """Writes every queued frame, joins the writer thread and the layer workers; re-raises

@@ -67,7 +67,14 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
         if not checkpoints:
             raise UserError(f"output.dir: --resume: no checkpoint in {out_dir / 'checkpoints'} "
                             "(output.checkpoint_every was 0, or no checkpoint was reached)")
-        return max(checkpoints)
+        frame = max(checkpoints)
+        recorded = {int(r["frame"]) for r in read_records(out_dir / RECORDS)}
+        layers = "frames/{frame:04d}.usdc" in doc.get("outputs", {}).get("per_frame", [])
+        for f in range(1, frame + 1):
+            if f not in recorded or (layers and not (out_dir / "frames" / f"{f:04d}.usdc").is_file()):
+                raise UserError(f"output.dir: --resume: frame {f} of {out_dir}, before its checkpoint of frame "
+                                f"{frame}, is missing; run again with --overwrite")
+        return frame
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise UserError(f"output.dir: {out_dir} exists and is not empty; pass --overwrite to replace an "
