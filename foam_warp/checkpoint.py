@@ -14,8 +14,10 @@ uncompressed zip of arrays, written atomically, NNNN = the last frame it include
 
 Solids move along analytic paths of the time (``HostMotion``) and hold no state; foam and
 emitter randomness is a hash of (seed, frame or step counter, index): nothing else to save.
-Only the newest checkpoint is kept: the previous one is removed after the new one is renamed
-into place. A checkpoint is about the size of the simulation's device state (at paper scale,
+The arrays are copied into preallocated host memory (pinned on CUDA, asynchronously) and saved
+by a thread of their own, after every frame up to the checkpoint is complete on disk
+(``foam_warp.io.frame_output``). Only the newest checkpoint is kept: the previous one is removed
+after the new one is renamed into place. A checkpoint is about the size of the simulation's device state (at paper scale,
 two_boxes at 150^3 with 1.7M water and 2M foam slots: about 0.4 GB).
 """
 from __future__ import annotations
@@ -74,13 +76,9 @@ def simulation_arrays(sim) -> dict[str, wp.array]:
     return out
 
 
-def capture(sim) -> dict[str, np.ndarray]:
-    """Host copies of the whole state of ``sim`` at its current frame. Synchronisation point
-    (once per checkpoint)."""
-    state = {name: a.numpy().copy() for name, a in simulation_arrays(sim).items()}
-    state["host.frame"] = np.int64(sim.frame)
-    state["host.solver_time"] = np.float64(sim.solver.time)
-    return state
+def host_state(sim) -> dict[str, np.ndarray]:
+    """The host scalars of the state of ``sim`` (its arrays: :func:`simulation_arrays`)."""
+    return {"host.frame": np.int64(sim.frame), "host.solver_time": np.float64(sim.solver.time)}
 
 
 def checkpoint_path(out_dir: Path, frame: int) -> Path:

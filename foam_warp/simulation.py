@@ -198,9 +198,7 @@ class Simulation:
                     with self.clock("write_submit"):
                         outputs.submit(record)
                         if every and record["frame"] % every == 0:
-                            from .checkpoint import capture
-
-                            outputs.submit_checkpoint(record["frame"], capture(self))
+                            outputs.submit_checkpoint()
                 if progress is not None:
                     progress({
                         "frame": record["frame"], "ms_per_step": record["ms_per_step"],

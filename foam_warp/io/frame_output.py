@@ -19,7 +19,8 @@ complete. Without shared memory (an OSError creating it) the writer thread write
 where the simulation runs its kernels on the cores the workers would need, the writer thread
 writes the layers itself.
 
-Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to.
+Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to;
+the writer thread publishes every frame before one, then a checkpoint thread saves it.
 """
 from __future__ import annotations
 
@@ -112,6 +113,7 @@ class FrameOutputs:
                              keep_usd_frames=True)
         self.snapshots = HostSnapshots(templates, self.device)
         self.writer = BackgroundWriter()
+        self._ckpt_snapshots = self._ckpt_writer = None   # made at the first checkpoint
         self.last_published = resume_frame or 0
         self.write_ms: list[float] = []
         """Per frame, ms from the writer thread taking the frame to publishing it."""
@@ -184,17 +186,36 @@ class FrameOutputs:
         self.writer.submit(self._write, frame, snap, transforms, dict(record),
                            on_done=lambda: self.snapshots.release(snap))
 
-    def submit_checkpoint(self, frame: int, state: dict[str, np.ndarray]) -> None:
-        """Queues the checkpoint of ``frame`` (host arrays, see :mod:`foam_warp.checkpoint`)."""
-        self.writer.submit(self._checkpoint, frame, state)
+    def submit_checkpoint(self) -> None:
+        """Snapshots the whole state of the simulation (its current frame) into the checkpoint's
+        host memory and queues it (:mod:`foam_warp.checkpoint`); waits while the previous
+        checkpoint is still being saved."""
+        from ..checkpoint import host_state, simulation_arrays
 
-    def _checkpoint(self, frame: int, state: dict[str, np.ndarray]) -> None:
+        arrays = simulation_arrays(self.sim)
+        if self._ckpt_writer is None:
+            self._ckpt_snapshots = HostSnapshots(arrays, self.device, slots=1)
+            self._ckpt_writer = BackgroundWriter(depth=1, name="foam_warp-checkpoint")
+        snap = self._ckpt_snapshots.acquire(self._ckpt_writer)
+        try:
+            snap.fill({k: (a, None) for k, a in arrays.items()}, self.device)
+        except BaseException:
+            self._ckpt_snapshots.release(snap)
+            raise
+        self.writer.submit(self._checkpoint, self.sim.frame, snap, host_state(self.sim))
+
+    def _checkpoint(self, frame: int, snap, scalars: dict) -> None:
         """On the writer thread: publishes every frame up to ``frame`` first, so that a checkpoint
-        on disk always follows complete frames (``--resume`` keeps them)."""
+        on disk always follows complete frames (``--resume`` keeps them), then hands the snapshot
+        to the checkpoint thread."""
+        self._publish(None)
+        self._ckpt_writer.submit(self._save_checkpoint, frame, snap, scalars,
+                                 on_done=lambda: self._ckpt_snapshots.release(snap))
+
+    def _save_checkpoint(self, frame: int, snap, scalars: dict) -> None:
         from ..checkpoint import write_checkpoint
 
-        self._publish(None)
-        write_checkpoint(self.out_dir, frame, state)
+        write_checkpoint(self.out_dir, frame, {k: snap.view(k) for k in snap.buffers} | scalars)
 
     def close(self) -> None:
         """Writes every queued frame, joins the writer thread and the layer workers; re-raises
@@ -204,7 +225,11 @@ class FrameOutputs:
                 try:
                     self.writer.submit(self._publish, None)
                 finally:
-                    self.writer.close()
+                    try:
+                        self.writer.close()
+                    finally:
+                        if self._ckpt_writer is not None:
+                            self._ckpt_writer.close()
             self.writer.check()
         finally:
             if self._pool is not None:

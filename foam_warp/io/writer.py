@@ -43,8 +43,9 @@ class Snapshot:
         self.counts = {}
         for name, (src, count) in sources.items():
             dst = self.buffers[name]
-            if count is None:          # the whole array (maps, images)
-                wp.copy(dst, src)
+            if count is None:          # the whole array (maps, images, checkpoints)
+                if src.size:
+                    wp.copy(dst, src)
                 n = src.shape[0]
             else:                      # the live head of a 1D particle array
                 n = int(count)
