@@ -1,9 +1,11 @@
 """Benchmark cases for the frame loop's writing (issue 12 points 1-2): outputs on against off, and
 the cost of a frame against the frame count.
 
-``outputs``: ``Simulation.run`` of a scene twice in one process, once with ``output.usd=true``
-(frames written by the writer thread from host snapshots) and once with ``output.usd=false``
-(the loop, the guard and the frame records, no USD), after a warm-up run that loads every module.
+``outputs``: ``Simulation.run`` of a scene twice in one process, once writing its outputs with
+``output.usd=true`` (frames written by the writer thread from host snapshots, USD layers by worker
+processes on CUDA, the scene's maps, previews and checkpoints: ``output.checkpoint_every``
+defaults to 10) and once writing nothing (``write_outputs=False``: the same stages and blow-up
+guard), after a warm-up run that loads every module.
 The frame time is the median interval between consecutive frames handed to the progress callback
 after ``skip`` frames (graph capture), and ``run_ms_per_frame`` is the whole run (the writer's
 final drain included) over its frames. ``writer_ms`` is the writer thread's own time per frame:
@@ -38,10 +40,10 @@ denoiser: {kind: none}
 """
 
 
-def _timed_run(scene, path, device) -> dict:
+def _timed_run(scene, path, device, write_outputs: bool = True) -> dict:
     from foam_warp.simulation import Simulation
 
-    sim = Simulation(scene, scene_path=path, device=device)
+    sim = Simulation(scene, scene_path=path, device=device, write_outputs=write_outputs)
     stamps = []
     t0 = time.perf_counter()
     sim.run(progress=lambda stats: stamps.append(time.perf_counter()))
@@ -68,10 +70,10 @@ def bench_outputs(device, scene_name: str, frames: int, overrides: list[str], sk
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         warm = load_scene(path, list(overrides) + ["time.frames=2", f"output.dir={Path(tmp) / 'warm'}"])
         _timed_run(warm, path, device)
-        for label, usd in (("on", "true"), ("off", "false")):
-            scene = load_scene(path, list(overrides) + [f"time.frames={frames}", f"output.usd={usd}",
+        for label in ("on", "off"):
+            scene = load_scene(path, list(overrides) + [f"time.frames={frames}", "output.usd=true",
                                                          f"output.dir={Path(tmp) / label}"])
-            r = _timed_run(scene, path, device)
+            r = _timed_run(scene, path, device, write_outputs=label == "on")
             iv = _intervals(r["stamps"], skip, len(r["stamps"]))
             timed = len(r["stamps"]) - skip
             result[label] = {

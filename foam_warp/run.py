@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     from .io.writer import WriterError
 
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    warnings.showwarning = _show_warning
+    shown, warnings.showwarning = warnings.showwarning, _show_warning
     try:
         return _run(args)
     except UserError as e:
@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     finally:
         signal.signal(signal.SIGTERM, previous)
+        warnings.showwarning = shown
 
 
 def _run(args) -> int:
