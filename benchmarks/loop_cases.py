@@ -102,7 +102,36 @@ def bench_flat(frames: int = 2000, window: int = 50, out_dir: str | None = None)
                      "writer_ms_median": statistics.median(r["writer_ms"][lo:hi])}
     out["frame_ratio_late_early"] = out["late"]["frame_ms_median"] / out["early"]["frame_ms_median"]
     out["writer_ratio_late_early"] = out["late"]["writer_ms_median"] / out["early"]["writer_ms_median"]
+    out["parts"] = _writer_parts(frames, window, early, late, out_dir)
     return out
+
+
+def _writer_parts(frames, window, early, late, out_dir) -> dict:
+    """The writer's parts alone (a 400-particle layer, the record append, the root rewrite), ms."""
+    import numpy as np
+
+    from foam_warp.io.manifest import append_record
+    from foam_warp.io.usd import UsdWriter
+
+    camera = {"focal_length": 24.0, "horizontal_aperture": 20.955, "vertical_aperture": 15.716,
+              "clipping_range": (0.05, 20.0), "transform": np.eye(4)}
+    water = {"positions": np.random.default_rng(0).random((400, 3), dtype=np.float32),
+             "velocities": np.zeros((400, 3), np.float32), "ids": np.arange(400)}
+    times = {"layer": [], "record": [], "root": []}
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        w = UsdWriter(tmp, "flat", 25.0, 1, camera, [], ["foam"], 0.01, 0.01)
+        for f in range(1, frames + 1):
+            t0 = time.perf_counter()
+            w.write_layer(f, water, None, [])
+            t1 = time.perf_counter()
+            append_record(Path(tmp) / "frames.jsonl", {"frame": f, "pressure_iterations": list(range(8))})
+            t2 = time.perf_counter()
+            w.publish(f)
+            t3 = time.perf_counter()
+            for k, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2)):
+                times[k].append(dt * 1e3)
+    return {k: {"early_ms": statistics.median(v[early[0]:early[1]]), "late_ms": statistics.median(v[late[0]:late[1]])}
+            for k, v in times.items()}
 
 
 def main(argv=None) -> None:
