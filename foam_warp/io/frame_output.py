@@ -38,9 +38,12 @@ LAYER_WORKERS = 4
 """Worker processes writing USD frame layers on CUDA (see the module docstring)."""
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
 """USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
-WATER_ARRAYS = {"water_x": "particle_x", "water_v": "particle_v", "water_id": "particle_id"}
-FOAM_ARRAYS = {"foam_x": "foam_x", "foam_v": "foam_v", "foam_id": "foam_id", "foam_kind": "foam_kind",
-               "foam_age": "foam_age", "foam_lifetime": "foam_lifetime"}
+WATER_ARRAYS = {"positions": "particle_x", "velocities": "particle_v", "ids": "particle_id"}
+"""Water arrays of a frame: ``write_frame_layer``'s key -> ``WaterState`` field (snapshot ``water.<key>``)."""
+FOAM_ARRAYS = {"positions": "foam_x", "velocities": "foam_v", "ids": "foam_id", "kinds": "foam_kind",
+               "age": "foam_age", "lifetime": "foam_lifetime"}
+"""Foam arrays of a frame: key -> ``FoamState`` field (snapshot ``foam.<key>``; age and lifetime
+become the instances' scales)."""
 
 
 def layer_workers(device) -> int:
@@ -83,9 +86,9 @@ class FrameOutputs:
         self.out_dir = Path(self.output.dir)
         self.device = sim.device
         self.records_path = self.out_dir / RECORDS
-        templates = {k: getattr(sim.solver.water, a) for k, a in WATER_ARRAYS.items()}
+        templates = {f"water.{k}": getattr(sim.solver.water, a) for k, a in WATER_ARRAYS.items()}
         if sim.foam is not None:
-            templates |= {k: getattr(sim.foam.foam, a) for k, a in FOAM_ARRAYS.items()}
+            templates |= {f"foam.{k}": getattr(sim.foam.foam, a) for k, a in FOAM_ARRAYS.items()}
         if self.output.maps:
             templates |= {f"map_{c}": a for c, a in sim.screen.channel_arrays().items()}
         self._preview = None
@@ -128,7 +131,7 @@ class FrameOutputs:
         from .usd_layer import ignore_signals
 
         # The particle arrays at capacity: foam kinds and scales take the bytes of its ages and lifetimes.
-        size = sum(a.capacity for k, a in templates.items() if k.startswith(("water_", "foam_"))) + 64 * len(templates)
+        size = sum(a.capacity for k, a in templates.items() if k.startswith(("water.", "foam."))) + 64 * len(templates)
         try:
             self._all_blocks = [SharedBlock(size) for _ in range(workers)]
         except OSError as e:
@@ -166,12 +169,12 @@ class FrameOutputs:
         frame = int(record["frame"])
         snap = self.snapshots.acquire(self.writer)
         sources = {}
-        if "water_x" in self.snapshots.names:
+        if "water.positions" in self.snapshots.names:
             n = int(record["particles"])
-            sources |= {k: (getattr(sim.solver.water, a), n) for k, a in WATER_ARRAYS.items()}
-        if "foam_x" in self.snapshots.names:
+            sources |= {f"water.{k}": (getattr(sim.solver.water, a), n) for k, a in WATER_ARRAYS.items()}
+        if "foam.positions" in self.snapshots.names:
             m = int(record["foam"]["foam_count"])
-            sources |= {k: (getattr(sim.foam.foam, a), m) for k, a in FOAM_ARRAYS.items()}
+            sources |= {f"foam.{k}": (getattr(sim.foam.foam, a), m) for k, a in FOAM_ARRAYS.items()}
         if self.output.maps:
             sources |= {f"map_{c}": (a, None) for c, a in sim.screen.channel_arrays().items()}
         if self._preview is not None:
@@ -288,16 +291,17 @@ class FrameOutputs:
 
     @staticmethod
     def _water(snap) -> dict:
-        return {"positions": snap.view("water_x"), "velocities": snap.view("water_v"), "ids": snap.view("water_id")}
+        return {k: snap.view(f"water.{k}") for k in WATER_ARRAYS}
 
     @staticmethod
     def _foam(snap) -> dict | None:
-        if "foam_x" not in snap.buffers:
+        if "foam.positions" not in snap.buffers:
             return None
         from ..foam.system import foam_scales
 
-        return {"positions": snap.view("foam_x"), "velocities": snap.view("foam_v"), "ids": snap.view("foam_id"),
-                "kinds": snap.view("foam_kind"), "scales": foam_scales(snap.view("foam_age"), snap.view("foam_lifetime"))}
+        foam = {k: snap.view(f"foam.{k}") for k in FOAM_ARRAYS}
+        foam["scales"] = foam_scales(foam.pop("age"), foam.pop("lifetime"))
+        return foam
 
     def _write_maps(self, frame: int, ch: dict[str, np.ndarray]) -> None:
         from . import exr
