@@ -242,8 +242,10 @@ class Simulation:
             device=f"{self.device.alias} ({self.device.name})",
             stage_timings=self.clock.summary() | self._writer_timing(),
             solver_stats=self.solver_summary(),
-            counts={"frames": len(self.frame_records), "particles": last.get("particles", 0),
-                    "foam": last.get("foam", {}).get("foam_count", 0), "records": RECORDS},
+            # While running, the frames done are frames.jsonl's (run.json is not rewritten per frame).
+            counts={"records": RECORDS} if self.status == "running" else {
+                "frames": len(self.frame_records), "particles": last.get("particles", 0),
+                "foam": last.get("foam", {}).get("foam_count", 0), "records": RECORDS},
             extra={"scene_path": str(self.scene_path) if self.scene_path else None,
                    "steps_per_frame": self.steps_per_frame, "step_dt": self.step_dt,
                    "grid": {"shape": list(self.solver.grid.shape), "dx": self.solver.grid.dx},

@@ -252,3 +252,26 @@ def test_overwrite_refuses_root_and_home(tmp_path):
                             env={**env(), "HOME": str(home)})
     assert result.returncode == 2 and "root or home folder" in result.stderr
     assert (home / ".profile").read_text() == "keep" and len(list(home.iterdir())) == 1
+
+
+def test_a_failed_write_exits_1_and_keeps_the_frames_before(tmp_path, monkeypatch, capsys):
+    from foam_warp import run
+    from foam_warp.io import atomic
+
+    (tmp_path / "tank.yaml").write_text(TANK)
+    fsync = atomic._fsync_file
+
+    def disk_full_at_frame_3(path):
+        if Path(path).name.startswith(".0003."):
+            raise OSError(28, "No space left on device")
+        fsync(path)
+
+    monkeypatch.setattr(atomic, "_fsync_file", disk_full_at_frame_3)
+    code = run.main([str(tmp_path / "tank.yaml"), "--device", "cpu", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 1 and "No space left on device" in err and "Traceback" not in err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1
+    assert [r["frame"] for r in records(tmp_path / "run")] == [1, 2]
+    assert root_end(tmp_path / "run", "tank") == 2
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "failed"
