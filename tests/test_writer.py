@@ -166,6 +166,13 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
         assert [r["frame"] for r in recs] == list(range(1, 7))
         assert Sdf.Layer.OpenAsAnonymous(str(out / "tank.usda")).endTimeCode == 6
         layers[workers] = [Sdf.Layer.OpenAsAnonymous(str(out / "frames" / f"{f:04d}.usdc")) for f in range(1, 7)]
+    from foam_warp.io import shm
+
+    monkeypatch.setattr(shm, "shared_memory_room", lambda: 0)     # a full /dev/shm: written here instead
+    sim = Simulation(load_scene(scene_path, [f"output.dir={tmp_path / 'full'}"]), scene_path=scene_path, device="cpu")
+    with pytest.warns(RuntimeWarning, match="no shared memory"):
+        sim.run()
+    assert [r["frame"] for r in manifest.read_records(tmp_path / "full" / manifest.RECORDS)] == list(range(1, 7))
     path = Sdf.Path("/World/Water.positions")
     for a, b in zip(layers[0], layers[2]):
         t = a.ListTimeSamplesForPath(path)

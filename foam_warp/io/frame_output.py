@@ -127,12 +127,15 @@ class FrameOutputs:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        from .shm import SharedBlock
+        from .shm import SharedBlock, shared_memory_room
         from .usd_layer import ignore_signals
 
         # The particle arrays at capacity: foam kinds and scales take the bytes of its ages and lifetimes.
         size = sum(a.capacity for k, a in templates.items() if k.startswith(("water.", "foam."))) + 64 * len(templates)
         try:
+            room = shared_memory_room()
+            if room < 1.1 * workers * size:   # a tmpfs past its size kills the process (SIGBUS)
+                raise OSError(f"{room / 2**20:.0f} MiB free in /dev/shm, {workers * size / 2**20:.0f} MiB needed")
             self._all_blocks = [SharedBlock(size) for _ in range(workers)]
         except OSError as e:
             import warnings

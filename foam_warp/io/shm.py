@@ -9,12 +9,19 @@ the segments and unlinks them when the run ends (the resource tracker unlinks th
 """
 from __future__ import annotations
 
+import os
+import shutil
 from multiprocessing import shared_memory
 
 import numpy as np
 
 _ALIGN = 64
 _ATTACHED: dict[str, shared_memory.SharedMemory] = {}
+
+
+def shared_memory_room() -> int:
+    """Free bytes of the file system behind ``multiprocessing.shared_memory`` (``/dev/shm``)."""
+    return shutil.disk_usage("/dev/shm").free if os.path.isdir("/dev/shm") else 0
 
 
 class SharedBlock:
