@@ -103,7 +103,8 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
     killed_at = records(run)[-1]["frame"]
     assert killed_at < frames, "the run finished before it was killed"
     checkpoint = max(int(p.stem) for p in (run / "checkpoints").glob("*.npz"))
-    assert checkpoint >= 8 and len(list((run / "checkpoints").glob("*.npz"))) == 1
+    # Only the newest is kept (a kill between the new one's rename and the old one's removal leaves two).
+    assert checkpoint >= 8 and len(list((run / "checkpoints").glob("*.npz"))) in (1, 2)
     kept = {f: (run / "frames" / f"{f:04d}.usdc").stat().st_mtime_ns for f in range(1, checkpoint + 1)}
 
     resumed = cli(*args, "--out", "run", "--resume", cwd=tmp_path)
