@@ -56,17 +56,19 @@ def speed_bound(scene, solver, frame_dt: float, step_dt: float) -> tuple[float, 
     return SPEED_FACTOR * max(terms.values()), terms
 
 
-def _solid_speed(solids, frames: int, frame_dt: float) -> float:
-    """Largest rigid speed of a solid's bounding-box corners at the frame times (rigid velocity is
-    affine in the point, so its largest norm over the box is at a corner)."""
+def _solid_speed(solids, frames: int, frame_dt: float, samples: int = 1000) -> float:
+    """Largest rigid speed of a solid's bounding-box corners at the frame times (at most
+    ``samples`` of them, evenly spread; rigid velocity is affine in the point, so its largest norm
+    over the box is at a corner)."""
     best = 0.0
+    times = np.unique(np.linspace(0, frames, min(frames, samples) + 1).round()) * frame_dt
     for i in range(solids.count):
         points = np.asarray(solids.mesh(i)[0], np.float64)
         lo, hi = points.min(axis=0), points.max(axis=0)
         corners = np.array([[(lo, hi)[b >> k & 1][k] for k in range(3)] for b in range(8)])
         motion = solids.motions[i]
-        for f in range(frames + 1):
-            t = f * frame_dt
+        for t in times:
+            t = float(t)
             m = motion.matrix(t)
             for c in corners @ m[:3, :3].T + m[:3, 3]:
                 best = max(best, float(np.linalg.norm(motion.velocity_at(t, c))))
