@@ -151,6 +151,7 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
     from pxr import Sdf
 
     from foam_warp.io import frame_output
+    from foam_warp.scene.errors import UserError
     from foam_warp.scene.loader import load_scene
     from foam_warp.simulation import Simulation
 
@@ -158,7 +159,7 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
     scene_path.write_text(TANK)
     layers = {}
     for workers in (0, 2):
-        monkeypatch.setattr(frame_output, "layer_workers", lambda device, n=workers: n)
+        monkeypatch.setenv("FOAM_WARP_LAYER_WORKERS", str(workers))
         out = tmp_path / f"w{workers}"
         sim = Simulation(load_scene(scene_path, [f"output.dir={out}"]), scene_path=scene_path, device="cpu")
         sim.run()
@@ -173,6 +174,9 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="no shared memory"):
         sim.run()
     assert [r["frame"] for r in manifest.read_records(tmp_path / "full" / manifest.RECORDS)] == list(range(1, 7))
+    monkeypatch.setenv("FOAM_WARP_LAYER_WORKERS", "many")
+    with pytest.raises(UserError, match="FOAM_WARP_LAYER_WORKERS"):
+        frame_output.layer_workers(wp.get_device("cpu"))
     path = Sdf.Path("/World/Water.positions")
     for a, b in zip(layers[0], layers[2]):
         t = a.ListTimeSamplesForPath(path)

@@ -47,8 +47,19 @@ become the instances' scales)."""
 
 
 def layer_workers(device) -> int:
-    """Worker processes for the USD frame layers of a run on ``device``: ``LAYER_WORKERS`` on a
-    GPU, none on the CPU."""
+    """Worker processes for the USD frame layers of a run on ``device``: the environment variable
+    ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else ``LAYER_WORKERS``
+    on a GPU and none on the CPU."""
+    import os
+
+    value = os.environ.get("FOAM_WARP_LAYER_WORKERS")
+    if value is not None:
+        try:
+            return max(0, int(value))
+        except ValueError:
+            from ..scene.errors import UserError
+
+            raise UserError(f"FOAM_WARP_LAYER_WORKERS: expected a whole number, got {value!r}") from None
     return LAYER_WORKERS if device.is_cuda else 0
 
 
