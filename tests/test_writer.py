@@ -182,3 +182,17 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
         t = a.ListTimeSamplesForPath(path)
         assert t == b.ListTimeSamplesForPath(path) and len(t) == 1
         assert np.array_equal(np.asarray(a.QueryTimeSample(path, t[0])), np.asarray(b.QueryTimeSample(path, t[0])))
+
+
+def test_loop_benchmark_cases_run(tmp_path):
+    """benchmarks.loop_cases at toy size: the figures exist and are positive."""
+    from benchmarks import loop_cases
+
+    flat = loop_cases.bench_flat(frames=40, window=10, out_dir=str(tmp_path))
+    assert flat["early"]["frames"] == [11, 20] and flat["late"]["frames"] == [31, 40]
+    assert flat["frame_ratio_late_early"] > 0 and flat["parts"]["root"]["late_ms"] > 0
+    out = loop_cases.bench_outputs("cpu", "dam_break", 5, ["domain.resolution=12", "screen.resolution=[40, 30]",
+                                                           "denoiser.kind=none", "foam.max_particles=2000"],
+                                   out_dir=str(tmp_path))
+    assert out["on"]["writer_ms_median"] > 0 and out["off"]["writer_ms_median"] == 0
+    assert out["ratio_on_off"] > 0 and out["on"]["particles"] == out["off"]["particles"]
