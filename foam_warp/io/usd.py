@@ -3,9 +3,11 @@
 Layout written under ``out_dir`` (DESIGN.md section 5 and the USD traps of section 7)::
 
     <name>.usda             root: stage metadata (upAxis Y, metersPerUnit 1, defaultPrim
-                            /World, timeCodesPerSecond = framesPerSecond = fps, start/end),
-                            sublayers the topology, and carries the value-clip metadata
-                            on /World (assetPaths, primPath, active, times, manifest)
+                            /World, timeCodesPerSecond = framesPerSecond = fps, start time
+                            = the first frame, end time = the last complete frame),
+                            sublayers the topology, and carries value-clip template
+                            metadata on /World (templateAssetPath ./frames/####.usdc,
+                            templateStartTime/EndTime/Stride, primPath, manifest)
     <name>.topology.usda    every prim, every relationship, every static value: /World,
                             /World/Water and /World/Foam (PointInstancers with their sphere
                             prototypes under a Scope), /World/Solids/<name> (Meshes),
@@ -22,11 +24,15 @@ cache at its first frame; and stage metadata on any layer but the root is ignore
 then assumes centimetres and 24 fps). With a per-frame particle count USD interpolates
 nothing between samples, so velocities (for motion blur) and ids (for tracking) are written.
 
+Constant size: the root names its clips by a template (frame k is ``frames/k.usdc``,
+zero-padded to 4 digits), so rewriting it costs the same at frame 10 and at frame 10000.
+
 Crash safety: every file is written under a temporary name and renamed
-(:mod:`foam_warp.io.atomic`). A frame's clip is renamed into place first, then the root is
-rewritten to list it, so after every frame the root is a complete, valid stage. A killed
-run loses at most the frame being written; ``resume=True`` picks up the frames already in
-``frames/`` and continues.
+(:mod:`foam_warp.io.atomic`). A frame's clip is renamed into place first, then the root's
+end time moves to it, so after every frame the root is a complete, valid stage that ends
+at the last complete frame (frames ``start..end`` all exist: a frame written out of order
+waits until the frames before it are there). A killed run loses at most the frames being
+written; ``resume=True`` picks up the contiguous frames already in ``frames/`` and continues.
 
 Matrices (solid transforms, the camera) are 4x4 numpy-style world matrices acting on
 column vectors, ``x_world = M @ (x, 1)``, translation in ``M[:3, 3]`` and last row
@@ -39,21 +45,21 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
-from .atomic import atomic_output_path, remove_stale_temps
+from .atomic import remove_stale_temps
+from .usd_layer import (FOAM, FOAM_ATTRS, INSTANCER_ATTRS, SOLIDS, TRANSFORM_OP, WATER, WORLD, LayerSpec, _T,
+                        export_layer, frame_file_name, instancer_extent, over, set_time_metadata, usd_matrix,
+                        write_frame_layer)
+
+__all__ = ["UsdWriter", "frame_file_name", "instancer_extent", "scan_frames", "usd_matrix"]
 
 FRAMES_DIR = "frames"
 CLIP_MANIFEST = "manifest.usda"
-WORLD = Sdf.Path("/World")
-WATER = WORLD.AppendChild("Water")
-FOAM = WORLD.AppendChild("Foam")
-SOLIDS = WORLD.AppendChild("Solids")
+CLIP_TEMPLATE = "####.usdc"   # USD pads the frame number to the count of '#': frame_file_name
 CAMERA = WORLD.AppendChild("Camera")
-TRANSFORM_OP = "xformOp:transform"
 CAMERA_KEYS = ("focal_length", "horizontal_aperture", "vertical_aperture", "clipping_range")
 
 WATER_COLOR = (0.8, 0.5, 0.3)
@@ -61,21 +67,7 @@ FOAM_COLOR = (1.0, 1.0, 1.0)
 SOLID_COLOR = (0.55, 0.55, 0.6)
 
 _FRAME_RE = re.compile(r"^(\d{4,})\.usdc$")
-_T = Sdf.ValueTypeNames
-INSTANCER_ATTRS = (
-    ("positions", _T.Point3fArray),
-    ("velocities", _T.Vector3fArray),
-    ("ids", _T.Int64Array),
-    ("protoIndices", _T.IntArray),
-    ("extent", _T.Float3Array),
-)
-FOAM_ATTRS = INSTANCER_ATTRS + (("scales", _T.Float3Array),)
-_ATTR_TYPES = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 
-
-def frame_file_name(frame: int) -> str:
-    """``frames/`` file name of a frame: its number zero-padded to 4 digits, ``.usdc``."""
-    return f"{frame:04d}.usdc"
 
 
 def scan_frames(frames_dir: str | Path) -> dict[int, str]:
@@ -90,19 +82,6 @@ def scan_frames(frames_dir: str | Path) -> dict[int, str]:
     return dict(sorted(found.items()))
 
 
-def usd_matrix(m, what: str) -> Gf.Matrix4d:
-    """A column-vector world matrix (numpy 4x4, translation in ``m[:3, 3]``) as USD's Matrix4d."""
-    a = np.asarray(m, dtype=np.float64)
-    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{what}: expected a finite 4x4 matrix, got shape {a.shape}")
-    if not np.allclose(a[3], (0.0, 0.0, 0.0, 1.0), atol=1e-9):
-        raise ValueError(
-            f"{what}: expected a world matrix acting on column vectors (translation in m[:3, 3], "
-            f"last row (0, 0, 0, 1)), got last row {a[3].tolist()}; a USD-style (row-vector) "
-            "matrix must be transposed first")
-    return Gf.Matrix4d(a.T.tolist())
-
-
 def _prim_name(name: str, taken: set[str]) -> str:
     base = Tf.MakeValidIdentifier(str(name))
     out, k = base, 1
@@ -110,62 +89,6 @@ def _prim_name(name: str, taken: set[str]) -> str:
         out, k = f"{base}_{k}", k + 1
     taken.add(out)
     return out
-
-
-def _points(arrays: dict, key: str, n: int, what: str) -> np.ndarray:
-    if key not in arrays:
-        raise KeyError(f"{what}: missing array '{key}'")
-    a = np.asarray(arrays[key])
-    if a.shape != (n, 3):
-        raise ValueError(f"{what}.{key}: expected shape ({n}, 3), got {a.shape}")
-    a = np.ascontiguousarray(a, dtype=np.float32)
-    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):  # min/max propagate NaN: one fast pass
-        bad = int(np.count_nonzero(~np.isfinite(a).all(axis=1)))
-        raise ValueError(f"{what}.{key}: {bad} of {n} rows are not finite")
-    return a
-
-
-def _vector(arrays: dict, key: str, n: int, dtype, what: str) -> np.ndarray:
-    if key not in arrays:
-        raise KeyError(f"{what}: missing array '{key}'")
-    a = np.asarray(arrays[key])
-    if a.shape != (n,):
-        raise ValueError(f"{what}.{key}: expected shape ({n},), got {a.shape}")
-    return np.ascontiguousarray(a, dtype=dtype)
-
-
-def _scales(arrays: dict, n: int, what: str) -> np.ndarray:
-    if arrays.get("scales") is None:
-        return np.ones((n, 3), np.float32)
-    a = np.asarray(arrays["scales"], dtype=np.float32)
-    if a.shape == (n,):
-        a = np.repeat(a[:, None], 3, axis=1)
-    if a.shape != (n, 3):
-        raise ValueError(f"{what}.scales: expected shape ({n},) or ({n}, 3), got {np.shape(arrays['scales'])}")
-    if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):
-        raise ValueError(f"{what}.scales: not finite")
-    return np.ascontiguousarray(a)
-
-
-def instancer_extent(positions: np.ndarray, radius: float, scales: np.ndarray | None = None) -> np.ndarray:
-    """(2, 3) float32 bounds of spheres of ``radius`` (times per-instance ``scales``) at ``positions``.
-
-    Equals ``UsdGeom.PointInstancer.ComputeExtentAtTime`` for sphere prototypes of that
-    radius; with no instances it is USD's empty range (+FLT_MAX, -FLT_MAX), which is what
-    UsdGeom computes for an empty instancer.
-    """
-    if len(positions) == 0:
-        big = np.finfo(np.float32).max
-        return np.array([[big] * 3, [-big] * 3], np.float32)
-    r = np.float32(radius)
-    if scales is None:
-        lo, hi, pad = positions, positions, r
-    else:
-        half = np.abs(scales) * r
-        lo, hi, pad = positions - half, positions + half, np.float32(0)
-    # Column by column: numpy's axis-0 reduction of an (N, 3) array is ~40x slower.
-    return np.array([[lo[:, k].min() - pad for k in range(3)],
-                     [hi[:, k].max() + pad for k in range(3)]], np.float32)
 
 
 class UsdWriter:
@@ -179,16 +102,16 @@ class UsdWriter:
     ``solids``: dicts ``{name, points (N, 3) local m, face_vertex_counts, face_vertex_indices}``.
     ``foam_kinds``: prototype names in kind order (foam ``kinds`` index this list).
     ``water_radius``, ``foam_radius``: sphere prototype radii in m.
-    ``resume``: keep the frames already in ``frames/`` and continue; otherwise they are removed.
+    ``resume``: keep the frames ``start_frame, start_frame + 1, ...`` already in ``frames/``
+    (up to ``last_frame`` when given) and continue after them; the other frame layers there are
+    removed, after the root stopped naming them.
     """
 
-    def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int, end_frame: int,
+    def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int,
                  camera: dict, solids: list[dict], foam_kinds: list[str], water_radius: float,
-                 foam_radius: float, resume: bool = False):
+                 foam_radius: float, resume: bool = False, last_frame: int | None = None):
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
-        if int(end_frame) < int(start_frame):
-            raise ValueError(f"end_frame {end_frame} is before start_frame {start_frame}")
         for label, r in (("water_radius", water_radius), ("foam_radius", foam_radius)):
             if not (np.isfinite(r) and r > 0):
                 raise ValueError(f"{label} must be positive, got {r}")
@@ -198,7 +121,6 @@ class UsdWriter:
         self.name = str(name)
         self.fps = float(fps)
         self.start_frame = int(start_frame)
-        self.end_frame = int(end_frame)
         self.water_radius = float(water_radius)
         self.foam_radius = float(foam_radius)
         taken: set[str] = set()
@@ -209,28 +131,34 @@ class UsdWriter:
         self.topology_path = self.out_dir / f"{self.name}.topology.usda"
         self.frames_dir = self.out_dir / FRAMES_DIR
         self.closed = False
-        self.frames: dict[int, str] = {}
+        self.last_complete = self.start_frame - 1   # frames start_frame..last_complete are on disk
+        self._pending: set[int] = set()              # written beyond a gap
 
+        self.layer_spec = LayerSpec(str(self.frames_dir), self.fps, self.start_frame, tuple(self.solid_names),
+                                    tuple(self.foam_kinds), self.water_radius, self.foam_radius)
         self._camera = self._check_camera(camera)
         topology = self._topology_stage(solids)     # validates every input before touching a file
 
         self.frames_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(self.out_dir)
         remove_stale_temps(self.frames_dir)
-        self.frames = scan_frames(self.frames_dir)
-        stale = [] if resume else list(self.frames.values())
-        if not resume:
-            self.frames = {}
-        self._export(topology.GetRootLayer(), self.topology_path)
+        found = scan_frames(self.frames_dir)
+        if resume:
+            while self.last_complete + 1 in found and (last_frame is None or self.last_complete < last_frame):
+                self.last_complete += 1
+            stale = [name for f, name in found.items() if f > self.last_complete]
+        else:
+            stale = list(found.values())
+        export_layer(topology.GetRootLayer(), self.topology_path)
         self._write_clip_manifest()
         self._write_root()
-        for file_name in stale:   # after the new root stopped listing them
+        for file_name in stale:   # after the new root stopped naming them
             (self.frames_dir / file_name).unlink()
 
     @property
     def frames_written(self) -> list[int]:
-        """Frame numbers the root lists, ascending."""
-        return list(self.frames)
+        """Frame numbers the root names (``start_frame..last_complete``), ascending."""
+        return list(range(self.start_frame, self.last_complete + 1))
 
     @staticmethod
     def _check_camera(camera: dict) -> dict:
@@ -257,29 +185,14 @@ class UsdWriter:
             "transform": usd_matrix(to_world, "camera_to_world"),
         }
 
-    def _set_time_metadata(self, layer: Sdf.Layer) -> None:
-        layer.timeCodesPerSecond = self.fps
-        layer.framesPerSecond = self.fps
-
     def _set_stage_metadata(self, layer: Sdf.Layer) -> None:
         """The stage metadata, on ``layer`` itself: viewers read it from the root layer only."""
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
         layer.defaultPrim = WORLD.name
-        self._set_time_metadata(layer)
-        layer.startTimeCode, layer.endTimeCode = self._time_range()
-
-    def _time_range(self) -> tuple[int, int]:
-        lo, hi = self.start_frame, self.end_frame
-        if self.frames:
-            lo, hi = min(lo, next(iter(self.frames))), max(hi, next(reversed(self.frames)))
-        return lo, hi
-
-    @staticmethod
-    def _export(layer: Sdf.Layer, path: Path) -> None:
-        with atomic_output_path(path) as tmp:
-            if not layer.Export(str(tmp)):
-                raise OSError(f"USD could not write {tmp}")
+        set_time_metadata(layer, self.fps)
+        layer.startTimeCode = self.start_frame
+        layer.endTimeCode = max(self.start_frame, self.last_complete)
 
     def _define_instancer(self, stage: Usd.Stage, path: Sdf.Path, prototypes: list[tuple[str, float, tuple]],
                           scales: bool) -> None:
@@ -344,113 +257,64 @@ class UsdWriter:
 
     def _write_clip_manifest(self) -> None:
         layer = Sdf.Layer.CreateAnonymous(".usda")
-        self._set_time_metadata(layer)
+        set_time_metadata(layer, self.fps)
         for path, attrs in self._animated():
-            spec = self._over(layer, path)
+            spec = over(layer, path)
             for attr_name, type_name in attrs:
                 Sdf.AttributeSpec(spec, attr_name, type_name, Sdf.VariabilityVarying)
-        self._export(layer, self.frames_dir / CLIP_MANIFEST)
+        export_layer(layer, self.frames_dir / CLIP_MANIFEST)
 
     def _animated(self) -> list[tuple[Sdf.Path, tuple]]:
         out = [(WATER, INSTANCER_ATTRS), (FOAM, FOAM_ATTRS)]
         out += [(SOLIDS.AppendChild(n), ((TRANSFORM_OP, _T.Matrix4d),)) for n in self.solid_names]
         return out
 
-    @staticmethod
-    def _over(layer: Sdf.Layer, path: Sdf.Path) -> Sdf.PrimSpec:
-        spec = layer.GetPrimAtPath(path)
-        if spec is None:
-            parent = layer.pseudoRoot if path.GetParentPath() == Sdf.Path.absoluteRootPath \
-                else UsdWriter._over(layer, path.GetParentPath())
-            spec = Sdf.PrimSpec(parent, path.name, Sdf.SpecifierOver)
-        return spec
-
     def _write_root(self) -> None:
         layer = Sdf.Layer.CreateAnonymous(f"{self.name}.usda")
         self._set_stage_metadata(layer)
         layer.subLayerPaths.append(f"./{self.topology_path.name}")
-        world = self._over(layer, WORLD)
-        if self.frames:
-            frames = list(self.frames)
+        world = over(layer, WORLD)
+        if self.last_complete >= self.start_frame:
             world.SetInfo("clips", {"default": {
-                "assetPaths": Sdf.AssetPathArray([Sdf.AssetPath(f"./{FRAMES_DIR}/{f}") for f in self.frames.values()]),
+                "templateAssetPath": f"./{FRAMES_DIR}/{CLIP_TEMPLATE}",
+                "templateStartTime": float(self.start_frame),
+                "templateEndTime": float(self.last_complete),
+                "templateStride": 1.0,
                 "primPath": WORLD.pathString,
-                "active": Vt.Vec2dArray([Gf.Vec2d(f, i) for i, f in enumerate(frames)]),
-                "times": Vt.Vec2dArray([Gf.Vec2d(f, f) for f in frames]),
                 "manifestAssetPath": Sdf.AssetPath(f"./{FRAMES_DIR}/{CLIP_MANIFEST}"),
             }})
-        self._export(layer, self.root_path)
+        export_layer(layer, self.root_path)
 
     def write_frame(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
-        """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc`` and relists the root.
+        """Writes frame ``frame``'s layer (:meth:`write_layer`), then :meth:`publish`-es it."""
+        self.write_layer(frame, water, foam, solid_transforms)
+        self.publish(frame)
 
-        ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64.
-        ``foam``: positions (M, 3), velocities (M, 3), ids (M,) int64, kinds (M,) int32 indexing
-        ``foam_kinds``, scales (M,) or (M, 3) (optional, default 1); ``None`` means no foam
-        (empty arrays are written). ``solid_transforms``: one 4x4 world matrix per solid.
-        Writing a frame that exists replaces it.
-        """
+    def publish(self, frame: int) -> None:
+        """Marks ``frame``'s layer complete; the root's end time moves over every frame now
+        contiguous with the first (the root is rewritten only when it moves)."""
+        frame = int(frame)
+        if frame <= self.last_complete:
+            return
+        self._pending.add(frame)
+        last = self.last_complete
+        while last + 1 in self._pending:
+            last += 1
+            self._pending.discard(last)
+        if last != self.last_complete:
+            self.last_complete = last
+            self._write_root()
+
+    def write_layer(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
+        """Writes frame ``frame``'s layer (``usd_layer.write_frame_layer``: arrays, shapes and
+        units there); the root does not name it until :meth:`publish`."""
         if self.closed:
             raise RuntimeError(f"UsdWriter for {self.root_path} is closed")
-        frame = int(frame)
-        if frame < 0:
-            raise ValueError(f"frame must be >= 0, got {frame}")
-        if len(solid_transforms) != len(self.solid_names):
-            raise ValueError(f"expected {len(self.solid_names)} solid transforms, got {len(solid_transforms)}")
-        layer = Sdf.Layer.CreateAnonymous(".usdc")
-        self._set_time_metadata(layer)
-        t = float(frame)
-
-        n = len(np.asarray(water["positions"]))
-        pos = _points(water, "positions", n, "water")
-        self._samples(layer, WATER, t, {
-            "positions": Vt.Vec3fArray.FromNumpy(pos),
-            "velocities": Vt.Vec3fArray.FromNumpy(_points(water, "velocities", n, "water")),
-            "ids": Vt.Int64Array.FromNumpy(_vector(water, "ids", n, np.int64, "water")),
-            "protoIndices": Vt.IntArray(n),
-            "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(pos, self.water_radius)),
-        })
-
-        foam = foam if foam is not None else {}
-        m = len(np.asarray(foam["positions"])) if "positions" in foam else 0
-        if m == 0:
-            foam = {"positions": np.zeros((0, 3), np.float32), "velocities": np.zeros((0, 3), np.float32),
-                    "ids": np.zeros(0, np.int64), "kinds": np.zeros(0, np.int32)}
-        fpos = _points(foam, "positions", m, "foam")
-        kinds = _vector(foam, "kinds", m, np.int32, "foam")
-        if m and (kinds.min() < 0 or kinds.max() >= len(self.foam_kinds)):
-            raise ValueError(f"foam.kinds must lie in [0, {len(self.foam_kinds)}), got [{kinds.min()}, {kinds.max()}]")
-        scales = _scales(foam, m, "foam")
-        self._samples(layer, FOAM, t, {
-            "positions": Vt.Vec3fArray.FromNumpy(fpos),
-            "velocities": Vt.Vec3fArray.FromNumpy(_points(foam, "velocities", m, "foam")),
-            "ids": Vt.Int64Array.FromNumpy(_vector(foam, "ids", m, np.int64, "foam")),
-            "protoIndices": Vt.IntArray.FromNumpy(kinds),
-            "scales": Vt.Vec3fArray.FromNumpy(scales),
-            "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(fpos, self.foam_radius, scales)),
-        })
-
-        for prim_name, m4 in zip(self.solid_names, solid_transforms):
-            self._samples(layer, SOLIDS.AppendChild(prim_name), t,
-                          {TRANSFORM_OP: usd_matrix(m4, f"solid '{prim_name}' transform")})
-
-        file_name = frame_file_name(frame)
-        self._export(layer, self.frames_dir / file_name)
-        self.frames[frame] = file_name
-        self.frames = dict(sorted(self.frames.items()))
-        self._write_root()
-
-    def _samples(self, layer: Sdf.Layer, path: Sdf.Path, t: float, values: dict[str, Any]) -> None:
-        spec = self._over(layer, path)
-        for attr_name, value in values.items():
-            Sdf.AttributeSpec(spec, attr_name, _ATTR_TYPES[attr_name], Sdf.VariabilityVarying)
-            layer.SetTimeSample(path.AppendProperty(attr_name), t, value)
+        write_frame_layer(self.layer_spec, frame, water, foam, solid_transforms)
 
     def close(self) -> None:
-        """Rewrites the root a last time and refuses further frames (idempotent)."""
-        if not self.closed:
-            self._write_root()
-            self.closed = True
+        """Refuses further frames (idempotent); the root already ends at the last complete frame."""
+        self.closed = True
 
     def __enter__(self) -> "UsdWriter":
         return self

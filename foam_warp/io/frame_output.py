@@ -1,0 +1,332 @@
+"""Step 13 of the frame loop: a frame's files, written on the writer thread from a host snapshot.
+
+``FrameOutputs.submit`` runs on the simulation's thread: it copies the frame's particles (and
+maps and preview image, when written) into a free host snapshot (:mod:`foam_warp.io.writer`) and
+queues the frame. The writer thread then writes, for each frame in order, ``maps/NNNN.exr`` and
+its ``_D``/``_F`` PNGs, ``preview/NNNN.png`` and ``frames/NNNN.usdc``, each atomically; when they
+are all complete it appends the frame's record to ``frames.jsonl`` and moves the USD root's end
+time to the frame. So nothing names a frame whose files are not complete, and after a crash the
+root and the records end at the last complete frame (a kill between the append and the root's
+rename leaves the records one frame ahead; both name complete files).
+
+On CUDA the frame layers are built and exported by ``LAYER_WORKERS`` worker processes, several
+frames at once: pxr holds the GIL while it converts arrays and exports a layer (tens of ms per
+million particles), which in the simulation's process would stall the thread that launches the
+simulation's kernels. The writer thread copies the frame's arrays out of the snapshot into one
+shared-memory block per worker (:mod:`foam_warp.io.shm`; a pipe would take hundreds of ms per
+frame), hands the block to a worker and publishes the frames strictly in order as their layers
+complete. Without shared memory (an OSError creating it) the writer thread writes the layers. On the CPU,
+where the simulation runs its kernels on the cores the workers would need, the writer thread
+writes the layers itself.
+
+Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to;
+the writer thread publishes every frame before one, then a checkpoint thread saves it.
+"""
+from __future__ import annotations
+
+import collections
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .exr import MAP_CHANNELS
+from .manifest import RECORDS, append_record
+from .writer import BackgroundWriter, HostSnapshots
+
+LAYER_WORKERS = 4
+"""Worker processes writing USD frame layers on CUDA (see the module docstring)."""
+FOAM_KINDS = ["spray", "surface_foam", "bubble"]
+"""USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
+WATER_ARRAYS = {"positions": "particle_x", "velocities": "particle_v", "ids": "particle_id"}
+"""Water arrays of a frame: ``write_frame_layer``'s key -> ``WaterState`` field (snapshot ``water.<key>``)."""
+FOAM_ARRAYS = {"positions": "foam_x", "velocities": "foam_v", "ids": "foam_id", "kinds": "foam_kind",
+               "age": "foam_age", "lifetime": "foam_lifetime"}
+"""Foam arrays of a frame: key -> ``FoamState`` field (snapshot ``foam.<key>``; age and lifetime
+become the instances' scales)."""
+
+
+def layer_workers(device) -> int:
+    """Worker processes for the USD frame layers of a run on ``device``: the environment variable
+    ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else ``LAYER_WORKERS``
+    on a GPU and none on the CPU."""
+    import os
+
+    value = os.environ.get("FOAM_WARP_LAYER_WORKERS")
+    if value is not None:
+        try:
+            return max(0, int(value))
+        except ValueError:
+            from ..scene.errors import UserError
+
+            raise UserError(f"FOAM_WARP_LAYER_WORKERS: expected a whole number, got {value!r}") from None
+    return LAYER_WORKERS if device.is_cuda else 0
+
+
+def per_frame_files(output, name: str, checkpoints: bool) -> list[str]:
+    """Patterns (``str.format(frame=k)``) of the files frame k of a run with ``output`` writes."""
+    out = []
+    if output.usd:
+        out.append("frames/{frame:04d}.usdc")
+    if output.maps:
+        out += ["maps/{frame:04d}.exr"] + (["maps/{frame:04d}_D.png", "maps/{frame:04d}_F.png"] if output.preview else [])
+    if output.preview:
+        out.append("preview/{frame:04d}.png")
+    if checkpoints:
+        out.append("checkpoints/{frame:04d}.npz")
+    return out
+
+
+def run_files(output, name: str) -> list[str]:
+    """The files a run writes once (relative to ``output.dir``)."""
+    out = ["run.json", RECORDS]
+    if output.usd:
+        out += [f"{name}.usda", f"{name}.topology.usda", "frames/manifest.usda"]
+    return out
+
+
+class FrameOutputs:
+    """The writer of one simulation's frames (``sim``: a ``Simulation``); see the module docstring.
+
+    ``resume_frame``: the frame a resumed run continues after (its USD frames up to it are kept).
+    """
+
+    def __init__(self, sim, resume_frame: int | None = None):
+        self.sim = sim
+        self.output = sim.scene.output
+        self.out_dir = Path(self.output.dir)
+        self.device = sim.device
+        self.records_path = self.out_dir / RECORDS
+        templates = {f"water.{k}": getattr(sim.solver.water, a) for k, a in WATER_ARRAYS.items()}
+        if sim.foam is not None:
+            templates |= {f"foam.{k}": getattr(sim.foam.foam, a) for k, a in FOAM_ARRAYS.items()}
+        if self.output.maps:
+            templates |= {f"map_{c}": a for c, a in sim.screen.channel_arrays().items()}
+        self._preview = None
+        if self.output.preview:
+            from .preview import draw_preview
+
+            self._preview = lambda: draw_preview(sim.camera, sim.solver.water, sim.foam.foam if sim.foam else None,
+                                                 sim.device).rgb
+            templates["preview"] = self._preview()
+        if not self.output.usd:     # only what the files written need
+            templates = {k: v for k, v in templates.items() if k.startswith(("map_", "preview"))}
+        self.usd = self._open_usd(resume_frame) if self.output.usd else None
+        self._pool = None
+        self._blocks: collections.deque = collections.deque()      # free shared-memory blocks
+        self._all_blocks: list = []
+        workers = layer_workers(self.device) if self.usd is not None else 0
+        if workers:
+            self._start_workers(workers, templates)
+        self._max_inflight = max(workers, 1)
+        self._inflight: collections.deque = collections.deque()   # (frame, layer future or None, record, t0, block)
+        if resume_frame is not None:   # after the root stopped naming the frames past the checkpoint
+            from .outdir import earlier_run, remove_run_files
+
+            remove_run_files(self.out_dir, earlier_run(self.out_dir) or {}, after_frame=resume_frame,
+                             keep_usd_frames=True)
+        self.snapshots = HostSnapshots(templates, self.device)
+        self.writer = BackgroundWriter()
+        self._ckpt_snapshots = self._ckpt_writer = None   # made at the first checkpoint
+        self.last_published = resume_frame or 0
+        self.write_ms: list[float] = []
+        """Per frame, ms from the writer thread taking the frame to publishing it."""
+
+    def _start_workers(self, workers: int, templates: dict) -> None:
+        """The layer-writing processes and one shared-memory block per process (sized for the
+        particle arrays at capacity); none, and the layers written here, if shared memory fails."""
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .shm import SharedBlock, shared_memory_room
+        from .usd_layer import ignore_signals
+
+        # The particle arrays at capacity: foam kinds and scales take the bytes of its ages and lifetimes.
+        size = sum(a.capacity for k, a in templates.items() if k.startswith(("water.", "foam."))) + 64 * len(templates)
+        try:
+            room = shared_memory_room()
+            if room < 1.1 * workers * size:   # a tmpfs past its size kills the process (SIGBUS)
+                raise OSError(f"{room / 2**20:.0f} MiB free in /dev/shm, {workers * size / 2**20:.0f} MiB needed")
+            self._all_blocks = [SharedBlock(size) for _ in range(workers)]
+        except OSError as e:
+            import warnings
+
+            warnings.warn(f"no shared memory for the USD writer processes ({e}); writing the layers in the "
+                          "simulation's process", RuntimeWarning, stacklevel=3)
+            for b in self._all_blocks:
+                b.close()
+            self._all_blocks = []
+            return
+        self._blocks.extend(self._all_blocks)
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=ignore_signals)
+
+    def _open_usd(self, resume_frame):
+        from .usd import UsdWriter
+
+        sim = self.sim
+        solids = []
+        for i, name in enumerate(sim.solver.solids.names):
+            points, counts, indices = sim.solver.solids.mesh(i)
+            solids.append({"name": name, "points": points, "face_vertex_counts": counts,
+                           "face_vertex_indices": indices})
+        return UsdWriter(
+            self.out_dir, sim.scene.name, fps=sim.scene.time.fps, start_frame=1,
+            camera=sim.camera.usd_camera_params(), solids=solids, foam_kinds=FOAM_KINDS,
+            water_radius=0.5 * sim.solver.grid.dx, foam_radius=0.15 * sim.solver.grid.dx,
+            resume=resume_frame is not None, last_frame=resume_frame,
+        )
+
+    def submit(self, record: dict) -> None:
+        """Snapshots frame ``record["frame"]`` (the state the simulation holds now) and queues it."""
+        sim = self.sim
+        frame = int(record["frame"])
+        snap = self.snapshots.acquire(self.writer)
+        sources = {}
+        if "water.positions" in self.snapshots.names:
+            n = int(record["particles"])
+            sources |= {f"water.{k}": (getattr(sim.solver.water, a), n) for k, a in WATER_ARRAYS.items()}
+        if "foam.positions" in self.snapshots.names:
+            m = int(record["foam"]["foam_count"])
+            sources |= {f"foam.{k}": (getattr(sim.foam.foam, a), m) for k, a in FOAM_ARRAYS.items()}
+        if self.output.maps:
+            sources |= {f"map_{c}": (a, None) for c, a in sim.screen.channel_arrays().items()}
+        if self._preview is not None:
+            sources["preview"] = (self._preview(), None)
+        try:
+            snap.fill(sources, self.device)
+        except BaseException:
+            self.snapshots.release(snap)
+            raise
+        t = frame * sim.frame_dt
+        transforms = [sim.solver.solids.transform_at(i, t) for i in range(sim.solver.solids.count)]
+        self.writer.submit(self._write, frame, snap, transforms, dict(record),
+                           on_done=lambda: self.snapshots.release(snap))
+
+    def submit_checkpoint(self) -> None:
+        """Snapshots the whole state of the simulation (its current frame) into the checkpoint's
+        host memory and queues it (:mod:`foam_warp.checkpoint`); waits while the previous
+        checkpoint is still being saved."""
+        from ..checkpoint import host_state, simulation_arrays
+
+        arrays = simulation_arrays(self.sim)
+        if self._ckpt_writer is None:
+            self._ckpt_snapshots = HostSnapshots(arrays, self.device, slots=1)
+            self._ckpt_writer = BackgroundWriter(depth=1, name="foam_warp-checkpoint")
+        snap = self._ckpt_snapshots.acquire(self._ckpt_writer)
+        try:
+            snap.fill({k: (a, None) for k, a in arrays.items()}, self.device)
+        except BaseException:
+            self._ckpt_snapshots.release(snap)
+            raise
+        self.writer.submit(self._checkpoint, self.sim.frame, snap, host_state(self.sim))
+
+    def _checkpoint(self, frame: int, snap, scalars: dict) -> None:
+        """On the writer thread: publishes every frame up to ``frame`` first, so that a checkpoint
+        on disk always follows complete frames (``--resume`` keeps them), then hands the snapshot
+        to the checkpoint thread."""
+        self._publish(None)
+        self._ckpt_writer.submit(self._save_checkpoint, frame, snap, scalars,
+                                 on_done=lambda: self._ckpt_snapshots.release(snap))
+
+    def _save_checkpoint(self, frame: int, snap, scalars: dict) -> None:
+        from ..checkpoint import write_checkpoint
+
+        write_checkpoint(self.out_dir, frame, {k: snap.view(k) for k in snap.buffers} | scalars)
+
+    def close(self) -> None:
+        """Writes every queued frame, joins the writer thread and the layer workers; re-raises
+        the first error."""
+        try:
+            if not self.writer.closed:
+                try:
+                    self.writer.submit(self._publish, None)
+                finally:
+                    try:
+                        self.writer.close()
+                    finally:
+                        if self._ckpt_writer is not None:
+                            self._ckpt_writer.close()
+            self.writer.check()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+            for block in self._all_blocks:
+                block.close()
+            if self.usd is not None:
+                self.usd.close()
+
+    # --- on the writer thread ---
+    def _write(self, frame: int, snap, transforms: list, record: dict) -> None:
+        t0 = time.perf_counter()
+        if self.output.maps:
+            self._write_maps(frame, {c: snap.view(f"map_{c}") for c in MAP_CHANNELS})
+        if self._preview is not None:
+            from .preview import write_preview
+
+            write_preview(self.out_dir / "preview" / f"{frame:04d}.png", snap.view("preview"))
+        layer = block = None
+        if self.usd is not None:
+            water, foam = self._water(snap), self._foam(snap)
+            if self._pool is None:
+                self.usd.write_layer(frame, water, foam, transforms)
+            else:            # copied into shared memory: the snapshot goes back when this job returns
+                from .usd_layer import write_shared_frame_layer
+
+                while not self._blocks:
+                    self._publish(1)
+                block = self._blocks.popleft()
+                arrays = {f"water.{k}": v for k, v in water.items()}
+                arrays |= {f"foam.{k}": v for k, v in (foam or {}).items()}
+                layout = block.put(arrays)
+                layer = self._pool.submit(write_shared_frame_layer, self.usd.layer_spec, frame, block.name, layout,
+                                          transforms)
+        self._inflight.append((frame, layer, record, t0, block))
+        self._publish(len(self._inflight) - self._max_inflight)
+
+    def _publish(self, at_least: int | None) -> None:
+        """Publishes the oldest frames whose layers are complete, waiting for the oldest
+        ``at_least`` of them (None: all, at close): the record first, then the root's end time."""
+        while self._inflight:
+            frame, layer, record, t0, block = self._inflight[0]
+            if layer is not None:
+                if at_least is not None and at_least <= 0 and not layer.done():
+                    return
+                layer.result()          # a worker's error is the writer's error
+                self._blocks.append(block)
+            self._inflight.popleft()
+            append_record(self.records_path, record)
+            if self.usd is not None:
+                self.usd.publish(frame)
+            self.last_published = frame
+            self.write_ms.append((time.perf_counter() - t0) * 1e3)
+            if at_least is not None:
+                at_least -= 1
+
+    @staticmethod
+    def _water(snap) -> dict:
+        return {k: snap.view(f"water.{k}") for k in WATER_ARRAYS}
+
+    @staticmethod
+    def _foam(snap) -> dict | None:
+        if "foam.positions" not in snap.buffers:
+            return None
+        from ..foam.system import foam_scales
+
+        foam = {k: snap.view(f"foam.{k}") for k in FOAM_ARRAYS}
+        foam["scales"] = foam_scales(foam.pop("age"), foam.pop("lifetime"))
+        return foam
+
+    def _write_maps(self, frame: int, ch: dict[str, np.ndarray]) -> None:
+        from . import exr
+
+        maps_dir = self.out_dir / "maps"
+        maps_dir.mkdir(parents=True, exist_ok=True)
+        exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.sim.camera.P)
+        if self.output.preview:
+            mask = ch["M"] > 0
+            d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", ch["Dstar"], mask, 0.0, max(d_hi, 1e-6))
+            f = ch["F"][mask]
+            f_hi = float(np.percentile(np.abs(f), 99)) if f.size else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -max(f_hi, 1e-6), max(f_hi, 1e-6))
