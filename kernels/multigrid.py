@@ -6,13 +6,28 @@ by "AIR if any child is AIR, else FLUID if any child is FLUID, else SOLID" (chil
 fine grid count as SOLID), the same 7-point operator rediscretised on every level (``pressure.py``),
 trilinear prolongation P and restriction R = P^T / 2 (the full-weighting stencil 1/8, 3/8, 3/8,
 1/8 per axis times the (2h / h)^2 = 4 of the coarse operator's scaling), and red-black
-Gauss-Seidel smoothing. Vectors are flat per level, ``(i * ny + j) * nz + k``, with the byte
-``diag`` of ``pressure.py`` marking the active cells; every kernel writes 0 at inactive cells.
+Gauss-Seidel smoothing (red: (i + j + k) even). Vectors are flat per level,
+``(i * ny + j) * nz + k``, with the byte ``diag`` of ``pressure.py`` marking the active cells.
 
-That invariant lets the smoother and the residual sum the neighbours' values without reading the
-neighbours' ``diag`` (``zeroed_neighbour_sum``): an inactive neighbour (AIR, p = 0, or SOLID,
-left out of the operator) holds exactly 0 there. The sums match ``pressure.neighbour_sum`` bit for
-bit; they only skip its six byte loads and branches, the Gauss-Seidel kernel being most of a solve.
+Invariant: every vector the V-cycle reads is 0 at inactive cells. ``smooth_first`` writes every
+cell (0 at inactive ones); the other kernels then write active cells only, so a dam break that is
+mostly air costs one byte load per air cell. The invariant also lets the stencils sum neighbours
+without reading their ``diag`` (``zeroed_neighbour_sum``): an inactive neighbour holds exactly 0.
+
+The V-cycle of a level is fused into few launches, each the same arithmetic as the unfused
+sequence (red half-sweep, black half-sweep, residual, restriction, prolongation, ...):
+
+- ``smooth_first``: the first red-black sweep from a zero guess in one launch (a black cell
+  computes its red neighbours' values rhs / diag on the fly, bit for bit what the red half-sweep
+  stores);
+- ``smooth``: one half-sweep;
+- ``residual_restrict``: residual and restriction in one launch. A down-smoother ends on a black
+  half-sweep, after which the residual of every black cell is 0 in exact arithmetic (Gauss-Seidel
+  solves that row), so only red residuals are computed and restricted;
+- ``prolong_smooth``: correction x += P x_coarse fused with the first up half-sweep (black): a
+  black cell adds the prolonged correction to its red neighbours on the fly; the red cells keep
+  their uncorrected value, which the following red half-sweep overwrites without reading;
+- ``smooth_dot``: a half-sweep that also sums r . z over both colours (the CG's dot product).
 """
 import warp as wp
 
@@ -77,41 +92,104 @@ def zeroed_neighbour_sum(x: wp.array[float], c: int, i: int, j: int, k: int, nx:
     return s
 
 
+@wp.func
+def zero_guess_value(diag: wp.array[wp.uint8], rhs: wp.array[float], n: int):
+    """What the first red half-sweep from x = 0 stores at cell n: rhs / diag, 0 if inactive."""
+    d = int(diag[n])
+    v = 0.0
+    if d != 0:
+        v = rhs[n] / float(d)
+    return v
+
+
+@wp.func
+def zero_guess_neighbour_sum(diag: wp.array[wp.uint8], rhs: wp.array[float], c: int, i: int, j: int, k: int,
+                             nx: int, ny: int, nz: int):
+    """``zeroed_neighbour_sum`` of the red values ``zero_guess_value`` around a black cell."""
+    sj = nz
+    si = ny * nz
+    s = 0.0
+    if i > 0:
+        s += zero_guess_value(diag, rhs, c - si)
+    if i < nx - 1:
+        s += zero_guess_value(diag, rhs, c + si)
+    if j > 0:
+        s += zero_guess_value(diag, rhs, c - sj)
+    if j < ny - 1:
+        s += zero_guess_value(diag, rhs, c + sj)
+    if k > 0:
+        s += zero_guess_value(diag, rhs, c - 1)
+    if k < nz - 1:
+        s += zero_guess_value(diag, rhs, c + 1)
+    return s
+
+
 @wp.kernel
-def red_black_gauss_seidel_kernel(
-    nx: int,
-    ny: int,
-    nz: int,
-    color: int,
-    first: int,
-    diag: wp.array[wp.uint8],
-    rhs: wp.array[float],
-    x: wp.array[float],
-):
-    i, j, kk = wp.tid()
-    k = 2 * kk + ((i + j + color) & 1)
-    if k >= nz:
-        return
+def smooth_first_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], rhs: wp.array[float],
+                        x: wp.array[float]):
+    i, j, k = wp.tid()
     c = flat_index(i, j, k, ny, nz)
     d = int(diag[c])
     v = 0.0
     if d != 0:
         s = rhs[c]
-        if first == 0:
-            s += zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)
+        if ((i + j + k) & 1) == 1:
+            s += zero_guess_neighbour_sum(diag, rhs, c, i, j, k, nx, ny, nz)
         v = s / float(d)
     x[c] = v
 
 
-def red_black_gauss_seidel(shape, color: int, first: bool, diag, rhs, x):
-    """One half-sweep of Gauss-Seidel on the cells with (i + j + k) % 2 == color.
+def smooth_first(shape, diag, rhs, x):
+    """The first red-black Gauss-Seidel sweep (red, then black) from x = 0, in one launch.
 
-    ``first`` treats x as zero (the first half-sweep from a zero guess), so x may hold anything
-    before it; every cell of that color is written (0 at inactive cells).
-    """
+    Writes every cell (0 at inactive cells), so x may hold anything before."""
     nx, ny, nz = shape
-    wp.launch(red_black_gauss_seidel_kernel, dim=(nx, ny, (nz + 1) // 2),
-              inputs=[nx, ny, nz, int(color), int(first), diag, rhs], outputs=[x], device=x.device)
+    wp.launch(smooth_first_kernel, dim=shape, inputs=[nx, ny, nz, diag, rhs], outputs=[x], device=x.device)
+
+
+@wp.func
+def colour_cell(i: int, j: int, kk: int, color: int):
+    """k of the cell of ``color`` ((i + j + k) % 2) in pair kk of row (i, j)."""
+    return 2 * kk + ((i + j + color) & 1)
+
+
+@wp.kernel
+def smooth_kernel(
+    nx: int,
+    ny: int,
+    nz: int,
+    color: int,
+    diag: wp.array[wp.uint8],
+    rhs: wp.array[float],
+    x: wp.array[float],
+):
+    i, j, kk = wp.tid()
+    k = colour_cell(i, j, kk, color)
+    if k >= nz:
+        return
+    c = flat_index(i, j, k, ny, nz)
+    d = int(diag[c])
+    if d == 0:
+        return
+    x[c] = (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
+
+
+def smooth(shape, color: int, diag, rhs, x):
+    """One Gauss-Seidel half-sweep on the active cells with (i + j + k) % 2 == color."""
+    nx, ny, nz = shape
+    wp.launch(smooth_kernel, dim=(nx, ny, (nz + 1) // 2), inputs=[nx, ny, nz, int(color), diag, rhs],
+              outputs=[x], device=x.device)
+
+
+@wp.func
+def cell_residual(diag: wp.array[wp.uint8], rhs: wp.array[float], x: wp.array[float], c: int, i: int, j: int,
+                  k: int, nx: int, ny: int, nz: int):
+    """(rhs - A x) at cell c, 0 at inactive cells."""
+    d = int(diag[c])
+    r = 0.0
+    if d != 0:
+        r = rhs[c] - (float(d) * x[c] - zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz))
+    return r
 
 
 @wp.kernel
@@ -120,16 +198,11 @@ def residual_kernel(
     res: wp.array[float]
 ):
     i, j, k = wp.tid()
-    c = flat_index(i, j, k, ny, nz)
-    d = int(diag[c])
-    r = 0.0
-    if d != 0:
-        r = rhs[c] - (float(d) * x[c] - zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz))
-    res[c] = r
+    res[flat_index(i, j, k, ny, nz)] = cell_residual(diag, rhs, x, flat_index(i, j, k, ny, nz), i, j, k, nx, ny, nz)
 
 
 def residual(shape, diag, rhs, x, res):
-    """res = rhs - A x on active cells, 0 elsewhere."""
+    """res = rhs - A x on active cells, 0 elsewhere (the unfused reference of ``residual_restrict``)."""
     nx, ny, nz = shape
     wp.launch(residual_kernel, dim=shape, inputs=[nx, ny, nz, diag, rhs, x], outputs=[res], device=res.device)
 
@@ -143,11 +216,13 @@ def child_weight(d: int):
 
 
 @wp.kernel
-def restrict_kernel(
+def residual_restrict_kernel(
     fnx: int,
     fny: int,
     fnz: int,
-    fine_res: wp.array[float],
+    fine_diag: wp.array[wp.uint8],
+    fine_rhs: wp.array[float],
+    fine_x: wp.array[float],
     cny: int,
     cnz: int,
     coarse_diag: wp.array[wp.uint8],
@@ -155,28 +230,33 @@ def restrict_kernel(
 ):
     ci, cj, ck = wp.tid()
     c = flat_index(ci, cj, ck, cny, cnz)
+    if coarse_diag[c] == wp.uint8(0):
+        return
     s = 0.0
-    if coarse_diag[c] != wp.uint8(0):
-        for di in range(-1, 3):
-            i = 2 * ci + di
-            if i >= 0 and i < fnx:
-                wi = child_weight(di)
-                for dj in range(-1, 3):
-                    j = 2 * cj + dj
-                    if j >= 0 and j < fny:
-                        wij = wi * child_weight(dj)
-                        for dk in range(-1, 3):
-                            k = 2 * ck + dk
-                            if k >= 0 and k < fnz:
-                                s += wij * child_weight(dk) * fine_res[flat_index(i, j, k, fny, fnz)]
+    for di in range(-1, 3):
+        i = 2 * ci + di
+        if i >= 0 and i < fnx:
+            wi = child_weight(di)
+            for dj in range(-1, 3):
+                j = 2 * cj + dj
+                if j >= 0 and j < fny:
+                    wij = wi * child_weight(dj)
+                    for dk in range(-1, 3):
+                        k = 2 * ck + dk
+                        # black residuals are 0 after a down-smoother that ends on black
+                        if k >= 0 and k < fnz and ((i + j + k) & 1) == 0:
+                            f = flat_index(i, j, k, fny, fnz)
+                            s += wij * child_weight(dk) * cell_residual(fine_diag, fine_rhs, fine_x, f, i, j, k,
+                                                                        fnx, fny, fnz)
     coarse_rhs[c] = 0.5 * s
 
 
-def restrict(fine_shape, fine_res, coarse_shape, coarse_diag, coarse_rhs):
-    """coarse_rhs = P^T fine_res / 2 on active coarse cells (fine_res is 0 at inactive fine cells)."""
+def residual_restrict(fine_shape, fine_diag, fine_rhs, fine_x, coarse_shape, coarse_diag, coarse_rhs):
+    """coarse_rhs = P^T (fine_rhs - A fine_x) / 2 on active coarse cells, for a fine_x whose last
+    half-sweep was black (its black residuals are 0). Inactive coarse cells are not written."""
     fnx, fny, fnz = fine_shape
-    wp.launch(restrict_kernel, dim=coarse_shape,
-              inputs=[fnx, fny, fnz, fine_res, coarse_shape[1], coarse_shape[2], coarse_diag],
+    wp.launch(residual_restrict_kernel, dim=coarse_shape,
+              inputs=[fnx, fny, fnz, fine_diag, fine_rhs, fine_x, coarse_shape[1], coarse_shape[2], coarse_diag],
               outputs=[coarse_rhs], device=coarse_rhs.device)
 
 
@@ -184,6 +264,91 @@ def restrict(fine_shape, fine_res, coarse_shape, coarse_diag, coarse_rhs):
 def parent_offset(i: int):
     """The second coarse cell of fine cell i's trilinear stencil: I - 1 for even i, I + 1 for odd i."""
     return 2 * (i & 1) - 1
+
+
+@wp.func
+def prolonged(coarse_x: wp.array[float], coarse_diag: wp.array[wp.uint8], i: int, j: int, k: int,
+              cnx: int, cny: int, cnz: int):
+    """(P coarse_x) at fine cell (i, j, k): trilinear interpolation of the 8 nearest coarse cells."""
+    ci = i >> 1
+    cj = j >> 1
+    ck = k >> 1
+    oi = ci + parent_offset(i)
+    oj = cj + parent_offset(j)
+    ok = ck + parent_offset(k)
+    s = 0.0
+    for a in range(2):
+        ii = wp.where(a == 0, ci, oi)
+        wa = wp.where(a == 0, 0.75, 0.25)
+        for b in range(2):
+            jj = wp.where(b == 0, cj, oj)
+            wab = wa * wp.where(b == 0, 0.75, 0.25)
+            for c in range(2):
+                kk = wp.where(c == 0, ck, ok)
+                s += wab * wp.where(c == 0, 0.75, 0.25) * active_value(coarse_x, coarse_diag, ii, jj, kk, cnx, cny, cnz)
+    return s
+
+
+@wp.func
+def corrected(x: wp.array[float], diag: wp.array[wp.uint8], coarse_x: wp.array[float], coarse_diag: wp.array[wp.uint8],
+              n: int, i: int, j: int, k: int, cnx: int, cny: int, cnz: int):
+    """x + P coarse_x at fine cell n = (i, j, k) if it is active, else its x (0)."""
+    v = x[n]
+    if diag[n] != wp.uint8(0):
+        v = v + prolonged(coarse_x, coarse_diag, i, j, k, cnx, cny, cnz)
+    return v
+
+
+@wp.kernel
+def prolong_smooth_kernel(
+    cnx: int,
+    cny: int,
+    cnz: int,
+    coarse_diag: wp.array[wp.uint8],
+    coarse_x: wp.array[float],
+    nx: int,
+    ny: int,
+    nz: int,
+    diag: wp.array[wp.uint8],
+    rhs: wp.array[float],
+    x: wp.array[float],
+):
+    i, j, kk = wp.tid()
+    k = colour_cell(i, j, kk, 1)
+    if k >= nz:
+        return
+    c = flat_index(i, j, k, ny, nz)
+    d = int(diag[c])
+    if d == 0:
+        return
+    sj = nz
+    si = ny * nz
+    s = 0.0
+    if i > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, c - si, i - 1, j, k, cnx, cny, cnz)
+    if i < nx - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, c + si, i + 1, j, k, cnx, cny, cnz)
+    if j > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, c - sj, i, j - 1, k, cnx, cny, cnz)
+    if j < ny - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, c + sj, i, j + 1, k, cnx, cny, cnz)
+    if k > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, c - 1, i, j, k - 1, cnx, cny, cnz)
+    if k < nz - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, c + 1, i, j, k + 1, cnx, cny, cnz)
+    x[c] = (rhs[c] + s) / float(d)
+
+
+def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_rhs, fine_x):
+    """x += P coarse_x followed by a black half-sweep, in one launch over the black cells.
+
+    Afterwards the black cells hold what the unfused pair stores; the red cells lack the
+    correction, so a red half-sweep (which overwrites them unread) must follow."""
+    cnx, cny, cnz = coarse_shape
+    nx, ny, nz = fine_shape
+    wp.launch(prolong_smooth_kernel, dim=(nx, ny, (nz + 1) // 2),
+              inputs=[cnx, cny, cnz, coarse_diag, coarse_x, nx, ny, nz, fine_diag, fine_rhs], outputs=[fine_x],
+              device=fine_x.device)
 
 
 @wp.kernel
@@ -202,27 +367,11 @@ def prolong_kernel(
     f = flat_index(i, j, k, fny, fnz)
     if fine_diag[f] == wp.uint8(0):
         return
-    ci = i >> 1
-    cj = j >> 1
-    ck = k >> 1
-    oi = ci + parent_offset(i)
-    oj = cj + parent_offset(j)
-    ok = ck + parent_offset(k)
-    s = 0.0
-    for a in range(2):
-        ii = wp.where(a == 0, ci, oi)
-        wa = wp.where(a == 0, 0.75, 0.25)
-        for b in range(2):
-            jj = wp.where(b == 0, cj, oj)
-            wab = wa * wp.where(b == 0, 0.75, 0.25)
-            for c in range(2):
-                kk = wp.where(c == 0, ck, ok)
-                s += wab * wp.where(c == 0, 0.75, 0.25) * active_value(coarse_x, coarse_diag, ii, jj, kk, cnx, cny, cnz)
-    fine_x[f] = fine_x[f] + s
+    fine_x[f] = fine_x[f] + prolonged(coarse_x, coarse_diag, i, j, k, cnx, cny, cnz)
 
 
 def prolong(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_x):
-    """fine_x += P coarse_x (trilinear interpolation of the coarse correction) on active fine cells."""
+    """fine_x += P coarse_x on active fine cells (the unfused reference of ``prolong_smooth``)."""
     cnx, cny, cnz = coarse_shape
     wp.launch(prolong_kernel, dim=fine_shape,
               inputs=[cnx, cny, cnz, coarse_diag, coarse_x, fine_shape[1], fine_shape[2], fine_diag],
@@ -230,14 +379,52 @@ def prolong(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_x):
 
 
 @wp.kernel
-def axpby_kernel(x: wp.array[float], y: wp.array[float], alpha: float, beta: float, z: wp.array[float]):
-    c = wp.tid()
-    r = alpha * x[c]
-    if beta != 0.0:
-        r += beta * y[c]
-    z[c] = r
+def smooth_dot_kernel(
+    nx: int,
+    ny: int,
+    nz: int,
+    color: int,
+    diag: wp.array[wp.uint8],
+    rhs: wp.array[float],
+    x: wp.array[float],
+    state: wp.array[int],
+    column: int,
+    dots: wp.array2d[float],
+):
+    block, lane = wp.tid()
+    half = (nz + 1) // 2
+    m = block * wp.block_dim() + lane
+    v = float(0.0)
+    if m < nx * ny * half:
+        kk = m % half
+        j = (m / half) % ny
+        i = m / (half * ny)
+        for h in range(2):
+            k = 2 * kk + h
+            if k < nz:
+                c = flat_index(i, j, k, ny, nz)
+                d = int(diag[c])
+                if d != 0:
+                    xc = x[c]
+                    if ((i + j + k + color) & 1) == 0:
+                        xc = (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
+                        x[c] = xc
+                    v += rhs[c] * xc
+    s = wp.tile_sum(wp.tile(v))
+    if lane == 0:
+        wp.atomic_add(dots, state[0], column, s[0])
 
 
-def axpby(x, y, alpha, beta, z):
-    """z = alpha * x + beta * y."""
-    wp.launch(axpby_kernel, dim=z.shape[0], inputs=[x, y, float(alpha), float(beta)], outputs=[z], device=z.device)
+def reduction_block_dim(device) -> int:
+    """Threads per block of the reducing kernels: 256 on CUDA; 1 on the CPU, whose blocks hold one thread."""
+    return 256 if wp.get_device(device).is_cuda else 1
+
+
+def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):
+    """A half-sweep of ``color`` that then adds sum(rhs * x) over all cells to dots[state[0], column]."""
+    nx, ny, nz = shape
+    bd = reduction_block_dim(x.device)
+    pairs = nx * ny * ((nz + 1) // 2)
+    wp.launch_tiled(smooth_dot_kernel, dim=[(pairs + bd - 1) // bd],
+                    inputs=[nx, ny, nz, int(color), diag, rhs, x, state, int(column)], outputs=[dots],
+                    block_dim=bd, device=x.device)

@@ -1,4 +1,4 @@
-"""Pressure projection kernels: divergence, the matrix-free Poisson operator, Jacobi, gradient.
+"""Pressure projection kernels: divergence, the matrix-free Poisson operator, gradient.
 
 The discrete Poisson problem (Bridson, *Fluid Simulation for Computer Graphics*, ch. 5) lives
 on the FLUID cells of the MAC grid (see ``common.py``). With dt / rho and dx folded into the
@@ -184,26 +184,6 @@ def laplacian(shape, diag, x, y, alpha, beta, z):
               outputs=[z], device=z.device)
 
 
-@wp.kernel
-def jacobi_kernel(
-    diag: wp.array[wp.uint8], x: wp.array[float], y: wp.array[float], alpha: float, beta: float, z: wp.array[float]
-):
-    c = wp.tid()
-    d = int(diag[c])
-    r = 0.0
-    if d != 0:
-        r = alpha * x[c] / float(d)
-    if beta != 0.0:
-        r += beta * y[c]
-    z[c] = r
-
-
-def jacobi(diag, x, y, alpha, beta, z):
-    """z = alpha * D^-1 x + beta * y, D the diagonal of A (0 at inactive cells)."""
-    wp.launch(jacobi_kernel, dim=z.shape[0], inputs=[diag, x, y, float(alpha), float(beta)], outputs=[z],
-              device=z.device)
-
-
 @wp.func
 def gradient_face(cell_type: wp.array3d[wp.int32], pressure: wp.array3d[float], i0: int, j0: int, k0: int,
                   i1: int, j1: int, k1: int):
@@ -245,38 +225,3 @@ def subtract_gradient(cell_type, pressure, face_u, face_v, face_w):
     nx, ny, nz = cell_type.shape
     wp.launch(subtract_gradient_kernel, dim=(nx + 1, ny + 1, nz + 1), inputs=[cell_type, pressure],
               outputs=[face_u, face_v, face_w], device=face_u.device)
-
-
-@wp.kernel
-def record_solve_kernel(
-    cur_iter: wp.array[int],
-    r_norm_sq: wp.array[float],
-    atol_sq: wp.array[float],
-    tolerance: float,
-    stats_count: wp.array[int],
-    stats_missed: wp.array[int],
-    stats_iterations: wp.array[int],
-    stats_residual: wp.array[float],
-    stats_converged: wp.array[int],
-):
-    slot = wp.atomic_add(stats_count, 0, 1)
-    converged = 1
-    if r_norm_sq[0] > atol_sq[0]:
-        converged = 0
-        wp.atomic_add(stats_missed, 0, 1)
-    if slot < stats_iterations.shape[0]:
-        rel = 0.0
-        if atol_sq[0] > 0.0:
-            # atol = tolerance * |b| (the solver's absolute floor only matters for b = 0, where r = 0)
-            rel = tolerance * wp.sqrt(r_norm_sq[0] / atol_sq[0])
-        stats_iterations[slot] = cur_iter[0]
-        stats_residual[slot] = rel
-        stats_converged[slot] = converged
-
-
-def record_solve(cur_iter, r_norm_sq, atol_sq, tolerance, stats_count, stats_missed, stats_iterations,
-                 stats_residual, stats_converged):
-    """Appends one solve (iterations, relative residual |r| / |b|, converged) to the device-side statistics."""
-    wp.launch(record_solve_kernel, dim=1, inputs=[cur_iter, r_norm_sq, atol_sq, float(tolerance)],
-              outputs=[stats_count, stats_missed, stats_iterations, stats_residual, stats_converged],
-              device=stats_count.device)

@@ -2,7 +2,7 @@
 
 ``PressureSolver.project`` makes the FLUID cells' face velocities divergence free: it solves
 A p = -div u (``foam_warp.kernels.pressure``: free surface p = 0 in AIR cells, Neumann at SOLID
-faces and domain walls) with ``warp.optim.linear.cg``, preconditioned by Jacobi (the inverse
+faces and domain walls) with a fused preconditioned CG (``cg.FusedCG``), preconditioned by Jacobi (the inverse
 diagonal) or by one geometric multigrid V-cycle (``MultigridPreconditioner``, after McAdams,
 Sifakis & Teran 2010), and subtracts the pressure gradient. Pressure is in units of
 velocity * dx (dt / rho and dx folded in). Everything is allocated at construction; on CUDA a
@@ -17,10 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
-from warp.optim.linear import LinearOperator, cg
 
 from foam_warp.kernels import multigrid as mgk
+from foam_warp.kernels import pcg
 from foam_warp.kernels import pressure as pk
+
+from .cg import FusedCG
 
 PRECONDITIONERS = ("jacobi", "mg")
 
@@ -30,7 +32,7 @@ class MultigridLevel:
     """One level of the multigrid hierarchy, flat arrays of ``shape`` cells.
 
     level_type: AIR/FLUID/SOLID (uint8); level_diag: active-cell diagonal of A (uint8, 0 inactive);
-    level_rhs, level_x, level_res: right-hand side, correction and residual (units of velocity).
+    level_rhs, level_x: right-hand side and correction (units of velocity).
     Level 0 borrows its type/diag from the solver and its rhs/x from the CG's vectors.
     """
 
@@ -39,7 +41,6 @@ class MultigridLevel:
     level_diag: wp.array
     level_rhs: wp.array | None
     level_x: wp.array | None
-    level_res: wp.array
 
 
 # Multigrid defaults: red-black Gauss-Seidel sweeps per level and direction, sweeps each way on the
@@ -64,16 +65,21 @@ class MultigridPreconditioner:
     sweeps. With zero initial guesses on every level and R = P^T / 2 this makes M symmetric
     positive definite on the active cells, as CG requires. ``rebuild`` coarsens the cell types
     of level 0 down the hierarchy (device kernels only) and must run whenever they change.
+
+    A level costs 4 * smooth_sweeps launches (``kernels/multigrid.py``): the first sweep in one
+    launch, residual and restriction in one, prolongation with the first up half-sweep in one.
     """
 
     def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
                  coarse_sweeps: int = 2, coarsest_size: int = 4):
         self.device = wp.get_device(device)
+        if int(smooth_sweeps) < 1 or int(coarse_sweeps) < 1:
+            raise ValueError(f"multigrid needs at least one sweep per level and on the coarsest level, got "
+                             f"smooth_sweeps={smooth_sweeps}, coarse_sweeps={coarse_sweeps}")
         self.smooth_sweeps = int(smooth_sweeps)
         self.coarse_sweeps = int(coarse_sweeps)
         n = int(np.prod(shape))
-        self.levels = [MultigridLevel(tuple(shape), level0_type, level0_diag, None, None,
-                                      wp.zeros(n, dtype=float, device=self.device))]
+        self.levels = [MultigridLevel(tuple(shape), level0_type, level0_diag, None, None)]
         s = tuple(shape)
         while max(s) > coarsest_size:
             s = coarse_shape(s)
@@ -84,10 +90,11 @@ class MultigridPreconditioner:
                 wp.zeros(m, dtype=wp.uint8, device=self.device),
                 wp.zeros(m, dtype=float, device=self.device),
                 wp.zeros(m, dtype=float, device=self.device),
-                wp.zeros(m, dtype=float, device=self.device),
             ))
-        self._z_tmp = wp.zeros(n, dtype=float, device=self.device)
-        self.operator = LinearOperator((n, n), wp.float32, self.device, self._matvec)
+        # where a lone V-cycle (no CG around it) adds its r.z
+        self._dots = wp.zeros((1, 3), dtype=float, device=self.device)
+        self._state = wp.zeros(2, dtype=wp.int32, device=self.device)
+        self.cell_count = n
 
     @property
     def level_shapes(self):
@@ -99,39 +106,42 @@ class MultigridPreconditioner:
             mgk.coarsen_cell_type(fine.shape, fine.level_type, coarse.shape, coarse.level_type)
             pk.level_diag(coarse.shape, coarse.level_type, coarse.level_diag)
 
-    def _smooth(self, lv, rhs, x, sweeps: int, down: bool, first: bool):
-        order = (0, 1) if down else (1, 0)
-        for s in range(sweeps):
-            for h, color in enumerate(order):
-                mgk.red_black_gauss_seidel(lv.shape, color, first and s == 0 and h == 0, lv.level_diag, rhs, x)
-
-    def vcycle(self, r, z):
-        """z = M r: one V-cycle from a zero guess on every level (z may hold anything before)."""
+    def vcycle(self, r, z, state=None, dots=None):
+        """z = M r: one V-cycle from a zero guess on every level (z may hold anything before), and
+        dots[state[0], RZ] += r . z (into a scratch record when ``state`` and ``dots`` are None).
+        r must be 0 at inactive cells; z is written everywhere (0 at inactive cells)."""
+        if state is None:
+            state, dots = self._state, self._dots
         levels = self.levels
         rhs = [r] + [lv.level_rhs for lv in levels[1:]]
         x = [z] + [lv.level_x for lv in levels[1:]]
         last = len(levels) - 1
+        # half-sweeps after the fused first sweep (down) and the fused prolongation + black (up)
+        down = [0, 1] * (self.smooth_sweeps - 1)
+        up = [0] + [1, 0] * (self.smooth_sweeps - 1)
         for l in range(last):
-            lv = levels[l]
-            self._smooth(lv, rhs[l], x[l], self.smooth_sweeps, down=True, first=True)
-            mgk.residual(lv.shape, lv.level_diag, rhs[l], x[l], lv.level_res)
-            nxt = levels[l + 1]
-            mgk.restrict(lv.shape, lv.level_res, nxt.shape, nxt.level_diag, rhs[l + 1])
+            lv, nxt = levels[l], levels[l + 1]
+            mgk.smooth_first(lv.shape, lv.level_diag, rhs[l], x[l])
+            for color in down:
+                mgk.smooth(lv.shape, color, lv.level_diag, rhs[l], x[l])
+            mgk.residual_restrict(lv.shape, lv.level_diag, rhs[l], x[l], nxt.shape, nxt.level_diag, rhs[l + 1])
         coarsest = levels[last]
-        self._smooth(coarsest, rhs[last], x[last], self.coarse_sweeps, down=True, first=True)
-        self._smooth(coarsest, rhs[last], x[last], self.coarse_sweeps, down=False, first=False)
+        mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last])
+        half = [0, 1] * (self.coarse_sweeps - 1) + [1, 0] * self.coarse_sweeps
+        self._smooth_sequence(coarsest, rhs[last], x[last], half, last == 0, state, dots)
         for l in range(last - 1, -1, -1):
-            lv = levels[l]
-            nxt = levels[l + 1]
-            mgk.prolong(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_diag, x[l])
-            self._smooth(lv, rhs[l], x[l], self.smooth_sweeps, down=False, first=False)
+            lv, nxt = levels[l], levels[l + 1]
+            mgk.prolong_smooth(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_diag, rhs[l], x[l])
+            self._smooth_sequence(lv, rhs[l], x[l], up, l == 0, state, dots)
 
-    def _matvec(self, x, y, z, alpha, beta):
-        if alpha == 1.0 and beta == 0.0 and z.ptr != x.ptr:
-            self.vcycle(x, z)
-        else:
-            self.vcycle(x, self._z_tmp)
-            mgk.axpby(self._z_tmp, y, alpha, beta, z)
+    @staticmethod
+    def _smooth_sequence(lv, rhs, x, colors, finest: bool, state, dots):
+        """Half-sweeps of ``colors``; on the finest level the last one also sums r . z."""
+        for h, color in enumerate(colors):
+            if finest and h == len(colors) - 1:
+                mgk.smooth_dot(lv.shape, color, lv.level_diag, rhs, x, state, pcg.RZ, dots)
+            else:
+                mgk.smooth(lv.shape, color, lv.level_diag, rhs, x)
 
 
 class PressureSolver:
@@ -172,39 +182,28 @@ class PressureSolver:
         self.stats_residual = wp.zeros(self.stats_capacity, dtype=float, device=d)
         self.stats_converged = wp.zeros(self.stats_capacity, dtype=int, device=d)
 
-        # On the CPU, Warp's tiled dot products repeat each tile per thread; one "batch" spanning all
-        # cells makes them a plain serial loop instead. On CUDA the tree reduction is the fast path.
-        self._batch_offsets = None if d.is_cuda else wp.array([0, n], dtype=int, device=d)
-        self.operator = LinearOperator((n, n), wp.float32, d, self._matvec, batch_offsets=self._batch_offsets)
         if self.preconditioner == "mg":
             self.multigrid = MultigridPreconditioner(
                 self.shape, self.level_type, self.level_diag, d,
                 smooth_sweeps=MG_SMOOTH_SWEEPS if smooth_sweeps is None else smooth_sweeps,
                 coarse_sweeps=MG_COARSE_SWEEPS if coarse_sweeps is None else coarse_sweeps,
                 coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size)
-            M = self.multigrid.operator
+            precondition = self.multigrid.vcycle
         else:
             self.multigrid = None
-            M = LinearOperator((n, n), wp.float32, d, self._jacobi)
+            precondition = self._jacobi
 
-        # Device-side convergence checks (conditional graph nodes) keep the solve capturable on CUDA;
-        # without them, on the CPU, or with use_graphs=False (kernel-by-kernel profiling), CG checks
-        # the residual on the host every iteration.
+        # The device-side convergence loop (a conditional graph node) keeps the solve capturable on
+        # CUDA; without it, on the CPU, or with use_graphs=False (kernel-by-kernel profiling), the
+        # CG reads its condition on the host every iteration.
         self.device_loop = d.is_cuda and use_graphs and wp.is_conditional_graph_supported()
-        self._cg = cg(self.operator, self._rhs, self._p, tol=self.tolerance, atol=0.0, maxiter=self.max_iterations,
-                      M=M, check_every=0 if self.device_loop else 1, use_cuda_graph=bool(use_graphs), run=False)
-        if not self.device_loop:
-            self._host_iter = wp.zeros(1, dtype=int, device=d)
-            self._host_rsq = wp.zeros(1, dtype=float, device=d)
-            self._host_atolsq = wp.zeros(1, dtype=float, device=d)
+        self._cg = FusedCG(self.shape, self.level_diag, self._rhs, self._p, precondition, self.tolerance,
+                           self.max_iterations, self.device_loop)
         self._graph = None
         self._graph_key = None
 
-    def _matvec(self, x, y, z, alpha, beta):
-        pk.laplacian(self.shape, self.level_diag, x, y, alpha, beta, z)
-
-    def _jacobi(self, x, y, z, alpha, beta):
-        pk.jacobi(self.level_diag, x, y, alpha, beta, z)
+    def _jacobi(self, r, z, state, dots):
+        pcg.jacobi_dot(self.level_diag, r, state, z, dots, self._cg.block_dim)
 
     def project(self, cell_type, face_u, face_v, face_w) -> None:
         """Solves A p = -div u on FLUID cells and subtracts grad p from the faces (in place).
@@ -238,17 +237,9 @@ class PressureSolver:
 
     def solve(self):
         """Runs CG on the assembled system into ``pressure`` and records the solve's statistics."""
-        result = self._cg()
-        if self.device_loop:
-            cur_iter, r_norm_sq, atol_sq = result
-        else:
-            # CPU path: CG returned host values (it checks the residual on the host every iteration).
-            it, err, atol = result
-            self._host_iter.fill_(int(it))
-            self._host_rsq.fill_(float(err) ** 2)
-            self._host_atolsq.fill_(float(atol) ** 2)
-            cur_iter, r_norm_sq, atol_sq = self._host_iter, self._host_rsq, self._host_atolsq
-        pk.record_solve(cur_iter, r_norm_sq, atol_sq, self.tolerance, self.stats_count, self.stats_missed,
+        cg = self._cg
+        cg.run()
+        pcg.record_solve(cg.state, cg.dots, cg.tol_sq, self.tolerance, self.stats_count, self.stats_missed,
                         self.stats_iterations, self.stats_residual, self.stats_converged)
 
     def read_stats(self) -> list[dict]:

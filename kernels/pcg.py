@@ -1,0 +1,220 @@
+"""Fused preconditioned conjugate gradient kernels for the pressure system of ``pressure.py``.
+
+The same iteration as ``warp.optim.linear.cg`` (x0 = 0, r = b, z = M r, p = z; then
+q = A p, alpha = r.z / p.q, x += alpha p, r -= alpha q, z = M r, beta = r.z_new / r.z_old,
+p = z + beta p, stopping when |r|^2 <= (tol |b|)^2 or after ``maxiter`` iterations), with every
+dot product fused into the kernel that produces its operands: one launch for p, one for q = A p
+with p.q, one for x and r with r.r, one for z = M r with r.z (``jacobi_dot`` here, or the
+multigrid V-cycle's last half-sweep, ``multigrid.smooth_dot``) and a one-thread check.
+
+Scalars stay on the device. ``dots`` (maxiter + 1, 3) holds per iteration slot s the dot products
+r.z (column ``RZ``), p.q (``PQ``) and r.r (``RR``) of iterate s, zeroed once per solve, so no
+kernel resets an accumulator; ``state`` is [iteration, condition] (int32), the condition feeding
+``wp.capture_while``. Reductions sum each block's values with ``wp.tile_sum`` and add one atomic
+per block: on the CPU, blocks hold one thread and run in order, so the CPU sums are
+deterministic; on CUDA the order of the block atomics, and so the last bits, may vary.
+
+Every vector is 0 at inactive cells (``diag`` 0) and the kernels only write active cells, so the
+operator sums neighbours without reading their ``diag``.
+"""
+import warp as wp
+
+from .multigrid import zeroed_neighbour_sum
+
+RZ = 0
+PQ = 1
+RR = 2
+
+
+@wp.kernel
+def init_kernel(n: int, r: wp.array[float], p: wp.array[float], q: wp.array[float], dots: wp.array2d[float]):
+    block, lane = wp.tid()
+    c = block * wp.block_dim() + lane
+    v = float(0.0)
+    if c < n:
+        b = r[c]
+        p[c] = 0.0
+        q[c] = 0.0
+        v = b * b
+    s = wp.tile_sum(wp.tile(v))
+    if lane == 0:
+        wp.atomic_add(dots, 0, RR, s[0])
+
+
+@wp.kernel
+def start_kernel(tolerance: float, maxiter: int, dots: wp.array2d[float], tol_sq: wp.array[float],
+                 state: wp.array[int]):
+    a = tolerance * wp.sqrt(dots[0, RR])
+    tol_sq[0] = a * a
+    state[0] = 0
+    state[1] = wp.where(maxiter > 0 and dots[0, RR] > a * a, 1, 0)
+
+
+@wp.kernel
+def direction_kernel(diag: wp.array[wp.uint8], z: wp.array[float], state: wp.array[int], dots: wp.array2d[float],
+                     p: wp.array[float]):
+    c = wp.tid()
+    if diag[c] == wp.uint8(0):
+        return
+    it = state[0]
+    beta = float(0.0)
+    if it > 0:
+        old = dots[it - 1, RZ]
+        if old != 0.0:
+            beta = dots[it, RZ] / old
+    p[c] = z[c] + beta * p[c]
+
+
+@wp.kernel
+def operator_dot_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], p: wp.array[float],
+                        state: wp.array[int], q: wp.array[float], dots: wp.array2d[float]):
+    block, lane = wp.tid()
+    c = block * wp.block_dim() + lane
+    v = float(0.0)
+    if c < nx * ny * nz:
+        d = int(diag[c])
+        if d != 0:
+            k = c % nz
+            j = (c / nz) % ny
+            i = c / (ny * nz)
+            pc = p[c]
+            qc = float(d) * pc - zeroed_neighbour_sum(p, c, i, j, k, nx, ny, nz)
+            q[c] = qc
+            v = pc * qc
+    s = wp.tile_sum(wp.tile(v))
+    if lane == 0:
+        wp.atomic_add(dots, state[0], PQ, s[0])
+
+
+@wp.kernel
+def update_dot_kernel(n: int, diag: wp.array[wp.uint8], p: wp.array[float], q: wp.array[float],
+                      state: wp.array[int], x: wp.array[float], r: wp.array[float], dots: wp.array2d[float]):
+    block, lane = wp.tid()
+    c = block * wp.block_dim() + lane
+    it = state[0]
+    v = float(0.0)
+    if c < n:
+        if diag[c] != wp.uint8(0):
+            pq = dots[it, PQ]
+            alpha = float(0.0)
+            if pq != 0.0:
+                alpha = dots[it, RZ] / pq
+            x[c] = x[c] + alpha * p[c]
+            rc = r[c] - alpha * q[c]
+            r[c] = rc
+            v = rc * rc
+    s = wp.tile_sum(wp.tile(v))
+    if lane == 0:
+        wp.atomic_add(dots, it + 1, RR, s[0])
+
+
+@wp.kernel
+def check_kernel(maxiter: int, dots: wp.array2d[float], tol_sq: wp.array[float], state: wp.array[int]):
+    it = state[0] + 1
+    state[0] = it
+    state[1] = wp.where(it < maxiter and dots[it, RR] > tol_sq[0], 1, 0)
+
+
+@wp.kernel
+def jacobi_dot_kernel(n: int, diag: wp.array[wp.uint8], r: wp.array[float], state: wp.array[int],
+                      z: wp.array[float], dots: wp.array2d[float]):
+    block, lane = wp.tid()
+    c = block * wp.block_dim() + lane
+    v = float(0.0)
+    if c < n:
+        d = int(diag[c])
+        zc = 0.0
+        if d != 0:
+            rc = r[c]
+            zc = rc / float(d)
+            v = rc * zc
+        z[c] = zc
+    s = wp.tile_sum(wp.tile(v))
+    if lane == 0:
+        wp.atomic_add(dots, state[0], RZ, s[0])
+
+
+def _blocks(n: int, bd: int) -> int:
+    return (n + bd - 1) // bd
+
+
+def init(r, p, q, dots, block_dim: int):
+    """p = q = 0 and dots[0, RR] += b . b for r = b (dots must be zeroed before)."""
+    n = int(r.shape[0])
+    wp.launch_tiled(init_kernel, dim=[_blocks(n, block_dim)], inputs=[n, r, p, q], outputs=[dots],
+                    block_dim=block_dim, device=r.device)
+
+
+def start(tolerance: float, maxiter: int, dots, tol_sq, state):
+    """tol_sq = (tolerance |b|)^2, iteration 0, condition |b|^2 > tol_sq (and maxiter > 0)."""
+    wp.launch(start_kernel, dim=1, inputs=[float(tolerance), int(maxiter), dots], outputs=[tol_sq, state],
+              device=state.device)
+
+
+def direction(diag, z, state, dots, p):
+    """p = z + beta p on active cells, beta = r.z / r.z of the previous iterate (0 at iteration 0)."""
+    wp.launch(direction_kernel, dim=p.shape[0], inputs=[diag, z, state, dots], outputs=[p], device=p.device)
+
+
+def operator_dot(shape, diag, p, state, q, dots, block_dim: int):
+    """q = A p on active cells and dots[state[0], PQ] += p . q."""
+    nx, ny, nz = shape
+    wp.launch_tiled(operator_dot_kernel, dim=[_blocks(nx * ny * nz, block_dim)], inputs=[nx, ny, nz, diag, p, state],
+                    outputs=[q, dots], block_dim=block_dim, device=q.device)
+
+
+def update_dot(diag, p, q, state, x, r, dots, block_dim: int):
+    """alpha = r.z / p.q; x += alpha p, r -= alpha q on active cells; dots[state[0] + 1, RR] += r . r."""
+    n = int(r.shape[0])
+    wp.launch_tiled(update_dot_kernel, dim=[_blocks(n, block_dim)], inputs=[n, diag, p, q, state],
+                    outputs=[x, r, dots], block_dim=block_dim, device=r.device)
+
+
+def check(maxiter: int, dots, tol_sq, state):
+    """Next iteration; condition = iteration < maxiter and r.r > tol_sq."""
+    wp.launch(check_kernel, dim=1, inputs=[int(maxiter), dots, tol_sq], outputs=[state], device=state.device)
+
+
+def jacobi_dot(diag, r, state, z, dots, block_dim: int):
+    """z = D^-1 r (0 at inactive cells) and dots[state[0], RZ] += r . z."""
+    n = int(r.shape[0])
+    wp.launch_tiled(jacobi_dot_kernel, dim=[_blocks(n, block_dim)], inputs=[n, diag, r, state], outputs=[z, dots],
+                    block_dim=block_dim, device=r.device)
+
+
+@wp.kernel
+def record_solve_kernel(
+    state: wp.array[wp.int32],
+    dots: wp.array2d[float],
+    tol_sq: wp.array[float],
+    tolerance: float,
+    stats_count: wp.array[int],
+    stats_missed: wp.array[int],
+    stats_iterations: wp.array[int],
+    stats_residual: wp.array[float],
+    stats_converged: wp.array[int],
+):
+    slot = wp.atomic_add(stats_count, 0, 1)
+    it = state[0]
+    r_norm_sq = dots[it, RR]  # r.r of the last iterate
+    converged = 1
+    if r_norm_sq > tol_sq[0]:
+        converged = 0
+        wp.atomic_add(stats_missed, 0, 1)
+    if slot < stats_iterations.shape[0]:
+        rel = 0.0
+        if tol_sq[0] > 0.0:
+            # tol_sq = (tolerance * |b|)^2; for b = 0 the residual is 0 as well
+            rel = tolerance * wp.sqrt(r_norm_sq / tol_sq[0])
+        stats_iterations[slot] = it
+        stats_residual[slot] = rel
+        stats_converged[slot] = converged
+
+
+def record_solve(state, dots, tol_sq, tolerance, stats_count, stats_missed, stats_iterations, stats_residual,
+                 stats_converged):
+    """Appends one CG solve (iterations state[0], relative residual |r| / |b| from its
+    dot-product record, converged) to the device-side statistics."""
+    wp.launch(record_solve_kernel, dim=1, inputs=[state, dots, tol_sq, float(tolerance)],
+              outputs=[stats_count, stats_missed, stats_iterations, stats_residual, stats_converged],
+              device=stats_count.device)
