@@ -20,12 +20,13 @@ import statistics
 import numpy as np
 import warp as wp
 
-from foam_warp.kernels import advect, g2p, p2g
+from foam_warp.kernels import advect, g2p
 from foam_warp.scene.schema import Scene
 from foam_warp.sim.emitters import seed_blocks
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.solver import FlipSolver
 from foam_warp.sim.state import GridState, TransferState, WaterState
+from foam_warp.sim.transfer import default_method, particles_to_grid
 
 from .timing import measure
 
@@ -80,13 +81,8 @@ class FlipArrays:
             face.assign(np.sin(2.0 * np.pi * pos[(axis + 1) % 3]).astype(np.float32))
         self.sizes = {"particles": n, "res": res, "cells": self.grid.cell_count, "shuffled": shuffle}
 
-    def p2g(self) -> None:
-        w, f, s = self.water, self.fields, self.scratch
-        p2g.p2g(
-            w.particle_x, w.particle_v, w.particle_affine, w.particle_count, self.grid.lower, self.grid.dx, False,
-            f.face_u, f.face_v, f.face_w, s.face_u_weight, s.face_v_weight, s.face_w_weight,
-            s.face_u_old, s.face_v_old, s.face_w_old,
-        )
+    def p2g(self, method: str | None = None) -> None:
+        particles_to_grid(self.grid, self.water, self.fields, self.scratch, False, method)
 
     def g2p_advect(self) -> None:
         w, f, s = self.water, self.fields, self.scratch
@@ -106,10 +102,13 @@ def _record(case: str, device, sizes: dict, result: dict) -> dict:
 
 
 def bench_p2g(device, n_particles: int = 2_000_000, res: int = 128, shuffle: bool = False,
-              warmup: int = 3, repeat: int = 20) -> dict:
-    """Trilinear P2G of the column onto the three face arrays (zeroing, scatter, normalisation)."""
+              warmup: int = 3, repeat: int = 20, method: str | None = None) -> dict:
+    """Trilinear P2G of the column onto the three face arrays (``sim/transfer.py``: on CUDA by default
+    the cell sort and the gather, on the CPU the atomic scatter; ``method`` forces one)."""
     arrays = FlipArrays(device, n_particles, res, shuffle)
-    return _record("p2g", device, arrays.sizes, _timed(arrays.p2g, device, warmup, repeat))
+    method = default_method(arrays.device) if method is None else method
+    result = _timed(lambda: arrays.p2g(method), device, warmup, repeat)
+    return _record("p2g", device, arrays.sizes | {"method": method}, result)
 
 
 def bench_g2p_advect(device, n_particles: int = 2_000_000, res: int = 128, shuffle: bool = False,

@@ -1,11 +1,25 @@
 """Particle-to-grid transfer onto the MAC faces, and cell marking.
 
-Trilinear weights on the staggered faces (Zhu & Bridson 2005): every particle scatters
-``w * v`` and ``w`` into the 8 nearest samples of each face array with atomic adds, then
-each face is normalised by its summed weight. With APIC (Jiang et al. 2015) the scattered
-velocity carries the affine term ``C (x_face - x_p)``. The stencil is exactly the one that
-``common.sample_staggered`` interpolates with (clamped at the border samples), so the
-transfer is the transpose of the grid-to-particle interpolation and conserves momentum.
+Trilinear weights on the staggered faces (Zhu & Bridson 2005): every face receives ``w * v``
+from the particles whose 8-sample stencil covers it, normalised by the summed weight ``w``. With
+APIC (Jiang et al. 2015) the velocity carries the affine term ``C (x_face - x_p)``. The stencil is
+exactly the one that ``common.sample_staggered`` interpolates with (clamped at the border
+samples), so the transfer is the transpose of the grid-to-particle interpolation and conserves
+momentum.
+
+Two implementations of the same sums (``p2g`` picks by device):
+
+- ``scatter`` (the CPU): every particle adds into its 8 samples of each face array with atomic
+  adds, then each face is normalised. The CPU runs it serially, so it is deterministic.
+- ``gather`` (CUDA): ``sort_by_cell`` bins the live particles by cell (a histogram, its exclusive
+  scan into per-cell start offsets, and a stable ``wp.utils.radix_sort_pairs`` of (cell, index)
+  over the key bits the grid needs), and copies x, v (and C) into cell order; then every face
+  sums the particles of the cells its stencil can reach (2 along its normal, 3 along the other
+  axes; a row of cells is one contiguous range) and normalises in registers. No atomics, no
+  zeroing, each face written once; the order of the sums is fixed, so it is deterministic too,
+  and a shuffled particle order costs only the sort's gather.
+
+Both sum the same terms, in a different order (the results agree to float rounding).
 """
 import warp as wp
 
@@ -103,7 +117,7 @@ def p2g_normalize_kernel(face_weight: wp.array3d[float], face: wp.array3d[float]
     face_old[i, j, k] = u
 
 
-def p2g(
+def p2g_scatter(
     particle_x,
     particle_v,
     particle_affine,
@@ -121,11 +135,10 @@ def p2g(
     face_v_old,
     face_w_old,
 ):
-    """Trilinear (APIC when ``apic``) transfer of the live particles onto the faces.
+    """The scatter transfer (see the module): atomic adds of every live particle, then normalisation.
 
-    Writes the normalised face velocities into ``face_*`` and a copy into ``face_*_old`` (the
-    P2G velocities the FLIP update subtracts); faces no particle reaches get 0. Launches over the
-    whole capacity of ``particle_x``: the live count stays on the device."""
+    Writes the normalised face velocities into ``face_*`` and a copy into ``face_*_old``; faces no
+    particle reaches get 0. Launches over the whole capacity: the live count stays on the device."""
     device = particle_x.device
     faces = (face_u, face_v, face_w, face_u_weight, face_v_weight, face_w_weight)
     for a in faces:
@@ -140,6 +153,140 @@ def p2g(
         )
     for weight, face, old in ((face_u_weight, face_u, face_u_old), (face_v_weight, face_v, face_v_old), (face_w_weight, face_w, face_w_old)):
         wp.launch(p2g_normalize_kernel, dim=face.shape, inputs=[weight], outputs=[face, old], device=device)
+
+
+@wp.kernel
+def bin_kernel(
+    particle_x: wp.array[wp.vec3],
+    particle_count: wp.array[wp.int32],
+    lower: wp.vec3,
+    dx: float,
+    nx: int,
+    ny: int,
+    nz: int,
+    sort_key: wp.array[wp.int32],
+    sort_index: wp.array[wp.int32],
+    cell_count: wp.array[wp.int32],
+):
+    p = wp.tid()
+    key = nx * ny * nz  # dead slots sort after every cell
+    if p < particle_count[0]:
+        c = cell_of(lower, dx, particle_x[p], nx, ny, nz)
+        key = (c[0] * ny + c[1]) * nz + c[2]
+        wp.atomic_add(cell_count, key, 1)
+    sort_key[p] = key
+    sort_index[p] = p
+
+
+@wp.kernel
+def gather_sorted_kernel(
+    sort_index: wp.array[wp.int32],
+    particle_count: wp.array[wp.int32],
+    apic: int,
+    particle_x: wp.array[wp.vec3],
+    particle_v: wp.array[wp.vec3],
+    particle_affine: wp.array[wp.mat33],
+    sorted_x: wp.array[wp.vec3],
+    sorted_v: wp.array[wp.vec3],
+    sorted_affine: wp.array[wp.mat33],
+):
+    s = wp.tid()
+    if s >= particle_count[0]:
+        return
+    p = sort_index[s]
+    sorted_x[s] = particle_x[p]
+    sorted_v[s] = particle_v[p]
+    if apic != 0:
+        sorted_affine[s] = particle_affine[p]
+
+
+def sort_by_cell(particle_x, particle_v, particle_affine, particle_count, lower, dx: float, shape, apic: bool,
+                 sort_key, sort_index, cell_count, cell_start, sorted_x, sorted_v, sorted_affine):
+    """Bins the live particles by cell and copies them in cell order (stable: by index within a cell).
+
+    ``sort_key``, ``sort_index``: int32, twice the capacity (radix sort scratch); ``cell_count``,
+    ``cell_start``: int32, cells + 1; afterwards the particles of flat cell c are
+    ``sorted_*[cell_start[c]:cell_start[c + 1]]``. ``sorted_affine`` is written only with ``apic``."""
+    device = particle_x.device
+    nx, ny, nz = (int(n) for n in shape)
+    capacity = int(particle_x.shape[0])
+    cells = nx * ny * nz
+    cell_count.zero_()
+    if capacity == 0:
+        cell_start.zero_()
+        return
+    wp.launch(bin_kernel, dim=capacity, inputs=[particle_x, particle_count, wp.vec3(*lower), float(dx), nx, ny, nz],
+              outputs=[sort_key, sort_index, cell_count], device=device)
+    wp.utils.array_scan(cell_count, cell_start, inclusive=False)
+    wp.utils.radix_sort_pairs(sort_key, sort_index, capacity, 0, max(1, cells.bit_length()))
+    wp.launch(gather_sorted_kernel, dim=capacity, inputs=[sort_index, particle_count, int(apic), particle_x, particle_v,
+                                                          particle_affine],
+              outputs=[sorted_x, sorted_v, sorted_affine], device=device)
+
+
+@wp.kernel
+def p2g_gather_kernel(
+    sorted_x: wp.array[wp.vec3],
+    sorted_v: wp.array[wp.vec3],
+    sorted_affine: wp.array[wp.mat33],
+    cell_start: wp.array[wp.int32],
+    nx: int,
+    ny: int,
+    nz: int,
+    lower: wp.vec3,
+    dx: float,
+    offset: wp.vec3,
+    axis: int,
+    apic: int,
+    face: wp.array3d[float],
+    face_old: wp.array3d[float],
+):
+    fi, fj, fk = wp.tid()
+    idx = wp.vec3i(fi, fj, fk)
+    # cells whose particles can reach this face: its stencil base is the particle's cell along the
+    # face normal and the cell or the one below along the other axes
+    lo = wp.vec3i(wp.max(fi - 1, 0), wp.max(fj - 1, 0), wp.max(fk - 1, 0))
+    hi = wp.vec3i(wp.min(fi + wp.where(axis == 0, 0, 1), nx - 1), wp.min(fj + wp.where(axis == 1, 0, 1), ny - 1),
+                  wp.min(fk + wp.where(axis == 2, 0, 1), nz - 1))
+    fnx = face.shape[0]
+    fny = face.shape[1]
+    fnz = face.shape[2]
+    xf = lower + dx * (wp.vec3(float(fi), float(fj), float(fk)) + offset)
+    num = float(0.0)
+    den = float(0.0)
+    for ci in range(lo[0], hi[0] + 1):
+        for cj in range(lo[1], hi[1] + 1):
+            row = (ci * ny + cj) * nz
+            for s in range(cell_start[row + lo[2]], cell_start[row + hi[2] + 1]):
+                x = sorted_x[s]
+                base, f, mask = staggered_stencil(fnx, fny, fnz, lower, dx, offset, x)
+                d = idx - base
+                if d[0] >= 0 and d[0] <= 1 and d[1] >= 0 and d[1] <= 1 and d[2] >= 0 and d[2] <= 1:
+                    wx = wp.where(d[0] == 0, 1.0 - f[0], f[0])
+                    wy = wp.where(d[1] == 0, 1.0 - f[1], f[1])
+                    wz = wp.where(d[2] == 0, 1.0 - f[2], f[2])
+                    w = wx * wy * wz
+                    value = sorted_v[s][axis]
+                    if apic != 0:
+                        value += wp.dot(sorted_affine[s][axis], xf - x)
+                    num += w * value
+                    den += w
+    u = wp.where(den > 0.0, num / wp.max(den, 1.0e-30), 0.0)
+    face[fi, fj, fk] = u
+    face_old[fi, fj, fk] = u
+
+
+def p2g_gather(sorted_x, sorted_v, sorted_affine, cell_start, shape, lower, dx: float, apic: bool,
+               face_u, face_v, face_w, face_u_old, face_v_old, face_w_old):
+    """The gather transfer (see the module) of particles sorted by ``sort_by_cell``: every face of
+    ``face_*`` and ``face_*_old`` written once (0 where no particle reaches)."""
+    nx, ny, nz = (int(n) for n in shape)
+    for axis, (face, old, offset) in enumerate(((face_u, face_u_old, U_OFFSET), (face_v, face_v_old, V_OFFSET),
+                                                (face_w, face_w_old, W_OFFSET))):
+        wp.launch(p2g_gather_kernel, dim=face.shape,
+                  inputs=[sorted_x, sorted_v, sorted_affine, cell_start, nx, ny, nz, wp.vec3(*lower), float(dx),
+                          offset, axis, int(apic)],
+                  outputs=[face, old], device=face.device)
 
 
 @wp.kernel

@@ -8,6 +8,7 @@ from foam_warp.kernels import advect, extrapolate, forces, g2p, p2g
 from foam_warp.kernels.common import AIR, FLUID, SOLID
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.state import GridState, TransferState, WaterState
+from foam_warp.sim.transfer import METHODS, particles_to_grid
 
 OFFSETS = ((0.0, 0.5, 0.5), (0.5, 0.0, 0.5), (0.5, 0.5, 0.0))
 GRID = Grid((0.1, -0.2, 0.3), 0.05, (7, 6, 5))
@@ -61,13 +62,8 @@ def make_state(grid, x, v, device, affine=None):
     return water, GridState.allocate(grid, device), TransferState.allocate(grid, n, device)
 
 
-def run_p2g(grid, water, fields, scratch, apic):
-    p2g.p2g(
-        water.particle_x, water.particle_v, water.particle_affine, water.particle_count, grid.lower, grid.dx, apic,
-        fields.face_u, fields.face_v, fields.face_w,
-        scratch.face_u_weight, scratch.face_v_weight, scratch.face_w_weight,
-        scratch.face_u_old, scratch.face_v_old, scratch.face_w_old,
-    )
+def run_p2g(grid, water, fields, scratch, apic, method=None):
+    particles_to_grid(grid, water, fields, scratch, apic, method)
 
 
 def run_g2p(grid, water, fields, scratch, transfer, flip_ratio=0.97):
@@ -82,8 +78,9 @@ def faces_of(fields):
     return (fields.face_u, fields.face_v, fields.face_w)
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("apic", [False, True])
-def test_p2g_matches_numpy(device, apic):
+def test_p2g_matches_numpy(device, apic, method):
     rng = np.random.default_rng(1)
     n = 300
     # Positions over the whole domain and a little beyond, so the clamped border stencils are covered.
@@ -92,12 +89,62 @@ def test_p2g_matches_numpy(device, apic):
     c = rng.normal(size=(n, 3, 3)) * 5.0 if apic else np.zeros((n, 3, 3))
     water, fields, scratch = make_state(GRID, x, v, device, c)
     water.particle_count.fill_(n - 20)  # the last 20 slots are not live and must not contribute
-    run_p2g(GRID, water, fields, scratch, apic)
+    run_p2g(GRID, water, fields, scratch, apic, method)
     ref = np_p2g(GRID, x[: n - 20], v[: n - 20], c[: n - 20])
     for axis, face in enumerate(faces_of(fields)):
         np.testing.assert_allclose(face.numpy(), ref[axis], rtol=1e-4, atol=1e-5)
     for old, face in zip((scratch.face_u_old, scratch.face_v_old, scratch.face_w_old), faces_of(fields)):
         np.testing.assert_array_equal(old.numpy(), face.numpy())
+
+
+def test_sort_by_cell_bins_live_particles_stably(device):
+    rng = np.random.default_rng(7)
+    n = 400
+    x = rng.uniform(np.asarray(GRID.lower) - 0.3 * GRID.dx, np.asarray(GRID.upper) + 0.3 * GRID.dx, (n, 3))
+    v = rng.normal(size=(n, 3))
+    water, fields, scratch = make_state(GRID, x, v, device)
+    live = n - 37
+    water.particle_count.fill_(live)
+    s = scratch
+    p2g.sort_by_cell(water.particle_x, water.particle_v, water.particle_affine, water.particle_count, GRID.lower,
+                     GRID.dx, GRID.shape, False, s.sort_key, s.sort_index, s.cell_count, s.cell_start, s.sorted_x,
+                     s.sorted_v, s.sorted_affine)
+    nx, ny, nz = GRID.shape
+    g = np.floor((x[:live].astype(np.float32) - np.asarray(GRID.lower, np.float32)) / np.float32(GRID.dx)).astype(int)
+    g = np.clip(g, 0, np.asarray(GRID.shape) - 1)
+    cell = (g[:, 0] * ny + g[:, 1]) * nz + g[:, 2]
+    order = np.argsort(cell, kind="stable")
+    start = np.concatenate([[0], np.cumsum(np.bincount(cell, minlength=GRID.cell_count))])
+    np.testing.assert_array_equal(s.cell_start.numpy(), start)
+    np.testing.assert_array_equal(s.sort_index.numpy()[:live], order)
+    np.testing.assert_array_equal(s.sorted_x.numpy()[:live], x[:live].astype(np.float32)[order])
+    np.testing.assert_array_equal(s.sorted_v.numpy()[:live], v[:live].astype(np.float32)[order])
+
+
+@pytest.mark.parametrize("apic", [False, True])
+def test_p2g_gather_matches_scatter_in_any_particle_order(device, apic):
+    """Same faces from the atomic scatter and the sorted gather, for the particles in seeding order
+    and shuffled; the gather is bit-for-bit repeatable."""
+    rng = np.random.default_rng(8)
+    n = 3000
+    x = rng.uniform(GRID.lower, GRID.upper, (n, 3))
+    x = x[np.lexsort((x[:, 2], x[:, 1], x[:, 0]))]
+    v = rng.normal(size=(n, 3))
+    c = rng.normal(size=(n, 3, 3)) if apic else np.zeros((n, 3, 3))
+    results = {}
+    for name, perm in (("sorted", np.arange(n)), ("shuffled", rng.permutation(n))):
+        for method in METHODS:
+            water, fields, scratch = make_state(GRID, x[perm], v[perm], device, c[perm])
+            run_p2g(GRID, water, fields, scratch, apic, method)
+            results[name, method] = [f.numpy().copy() for f in faces_of(fields)]
+            if method == "gather":
+                run_p2g(GRID, water, fields, scratch, apic, method)
+                for a, f in zip(results[name, method], faces_of(fields)):
+                    np.testing.assert_array_equal(f.numpy(), a)
+    ref = results["sorted", "scatter"]
+    for key, faces in results.items():
+        for a, b in zip(faces, ref):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=str(key))
 
 
 def linear_field(grid, fields, a, b):

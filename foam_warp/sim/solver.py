@@ -26,6 +26,7 @@ from .grid import Grid
 from .pressure import PressureSolver
 from .solids import SolidSet
 from .state import GridState, TransferState, WaterState
+from .transfer import particles_to_grid
 
 MAX_SUBSTEPS = 64
 EXTRAPOLATION_LAYERS = 4
@@ -161,12 +162,7 @@ class FlipSolver:
             fn(*args)
 
     def _p2g(self) -> None:
-        w, f, s = self.water, self.fields, self.scratch
-        p2g.p2g(
-            w.particle_x, w.particle_v, w.particle_affine, w.particle_count, self.grid.lower, self.grid.dx,
-            self.transfer == "apic", f.face_u, f.face_v, f.face_w, s.face_u_weight, s.face_v_weight, s.face_w_weight,
-            s.face_u_old, s.face_v_old, s.face_w_old,
-        )
+        particles_to_grid(self.grid, self.water, self.fields, self.scratch, self.transfer == "apic")
 
     def _mark_cells(self) -> None:
         f = self.fields

@@ -80,6 +80,9 @@ class TransferState:
     - ``face_*_tmp``, ``face_*_valid_a``, ``face_*_valid_b``: extrapolation ping-pong buffers
       (velocity m/s; int32 masks, 1 where a face holds a velocity)
     - ``particle_dv_sum``: (capacity,) vec3, the velocity change summed over a step's substeps, m/s
+    - ``sort_key``, ``sort_index``: (2 capacity,) int32, the cell-sort's radix scratch (``kernels/p2g.py``)
+    - ``cell_count``, ``cell_start``: (cells + 1,) int32, particles per cell and their start in cell order
+    - ``sorted_x``, ``sorted_v``, ``sorted_affine``: (capacity,) the particles' x, v, C in cell order
     """
 
     face_u_old: wp.array
@@ -98,6 +101,13 @@ class TransferState:
     face_v_valid_b: wp.array
     face_w_valid_b: wp.array
     particle_dv_sum: wp.array
+    sort_key: wp.array
+    sort_index: wp.array
+    cell_count: wp.array
+    cell_start: wp.array
+    sorted_x: wp.array
+    sorted_v: wp.array
+    sorted_affine: wp.array
 
     @classmethod
     def allocate(cls, grid: Grid, capacity: int, device) -> "TransferState":
@@ -107,4 +117,14 @@ class TransferState:
                 arrays[f"face_{c}_{suffix}"] = wp.zeros(shape, dtype=float, device=device)
             for suffix in ("valid_a", "valid_b"):
                 arrays[f"face_{c}_{suffix}"] = wp.zeros(shape, dtype=wp.int32, device=device)
-        return cls(**arrays, particle_dv_sum=wp.zeros(capacity, dtype=wp.vec3, device=device))
+        return cls(
+            **arrays,
+            particle_dv_sum=wp.zeros(capacity, dtype=wp.vec3, device=device),
+            sort_key=wp.zeros(2 * capacity, dtype=wp.int32, device=device),
+            sort_index=wp.zeros(2 * capacity, dtype=wp.int32, device=device),
+            cell_count=wp.zeros(grid.cell_count + 1, dtype=wp.int32, device=device),
+            cell_start=wp.zeros(grid.cell_count + 1, dtype=wp.int32, device=device),
+            sorted_x=wp.zeros(capacity, dtype=wp.vec3, device=device),
+            sorted_v=wp.zeros(capacity, dtype=wp.vec3, device=device),
+            sorted_affine=wp.zeros(capacity, dtype=wp.mat33, device=device),
+        )
