@@ -29,10 +29,12 @@ sequence (red half-sweep, black half-sweep, residual, restriction, prolongation,
   their uncorrected value, which the following red half-sweep overwrites without reading;
 - ``smooth_dot``: a half-sweep that also sums r . z over both colours (the CG's dot product).
 """
+from typing import Any
+
 import warp as wp
 
 from .common import AIR, FLUID, SOLID
-from .pressure import active_value, flat_index
+from .pressure import flat_index
 
 
 @wp.kernel
@@ -71,7 +73,7 @@ def coarsen_cell_type(fine_shape, fine_type, coarse_shape, coarse_type):
 
 
 @wp.func
-def zeroed_neighbour_sum(x: wp.array[float], c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+def zeroed_neighbour_sum(x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
     """Sum of x over the in-domain 6-neighbours of flat cell c = (i, j, k), for an x that is 0 at
     every inactive cell (the multigrid vectors): equals ``neighbour_sum``."""
     sj = nz
@@ -93,7 +95,7 @@ def zeroed_neighbour_sum(x: wp.array[float], c: int, i: int, j: int, k: int, nx:
 
 
 @wp.func
-def zero_guess_value(diag: wp.array[wp.uint8], rhs: wp.array[float], n: int):
+def zero_guess_value(diag: Any, rhs: Any, n: int):
     """What the first red half-sweep from x = 0 stores at cell n: rhs / diag, 0 if inactive."""
     d = int(diag[n])
     v = 0.0
@@ -103,7 +105,7 @@ def zero_guess_value(diag: wp.array[wp.uint8], rhs: wp.array[float], n: int):
 
 
 @wp.func
-def zero_guess_neighbour_sum(diag: wp.array[wp.uint8], rhs: wp.array[float], c: int, i: int, j: int, k: int,
+def zero_guess_neighbour_sum(diag: Any, rhs: Any, c: int, i: int, j: int, k: int,
                              nx: int, ny: int, nz: int):
     """``zeroed_neighbour_sum`` of the red values ``zero_guess_value`` around a black cell."""
     sj = nz
@@ -124,11 +126,9 @@ def zero_guess_neighbour_sum(diag: wp.array[wp.uint8], rhs: wp.array[float], c: 
     return s
 
 
-@wp.kernel
-def smooth_first_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], rhs: wp.array[float],
-                        x: wp.array[float]):
-    i, j, k = wp.tid()
-    c = flat_index(i, j, k, ny, nz)
+@wp.func
+def first_value(diag: Any, rhs: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """x at cell c after the first red-black sweep from x = 0 (0 at inactive cells)."""
     d = int(diag[c])
     v = 0.0
     if d != 0:
@@ -136,7 +136,15 @@ def smooth_first_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], rhs
         if ((i + j + k) & 1) == 1:
             s += zero_guess_neighbour_sum(diag, rhs, c, i, j, k, nx, ny, nz)
         v = s / float(d)
-    x[c] = v
+    return v
+
+
+@wp.kernel
+def smooth_first_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], rhs: wp.array[float],
+                        x: wp.array[float]):
+    i, j, k = wp.tid()
+    c = flat_index(i, j, k, ny, nz)
+    x[c] = first_value(diag, rhs, c, i, j, k, nx, ny, nz)
 
 
 def smooth_first(shape, diag, rhs, x):
@@ -151,6 +159,12 @@ def smooth_first(shape, diag, rhs, x):
 def colour_cell(i: int, j: int, kk: int, color: int):
     """k of the cell of ``color`` ((i + j + k) % 2) in pair kk of row (i, j)."""
     return 2 * kk + ((i + j + color) & 1)
+
+
+@wp.func
+def smooth_value(d: int, rhs: Any, x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """Gauss-Seidel update of active cell c (diagonal d) from its neighbours."""
+    return (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
 
 
 @wp.kernel
@@ -171,7 +185,7 @@ def smooth_kernel(
     d = int(diag[c])
     if d == 0:
         return
-    x[c] = (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
+    x[c] = smooth_value(d, rhs, x, c, i, j, k, nx, ny, nz)
 
 
 def smooth(shape, color: int, diag, rhs, x):
@@ -182,8 +196,7 @@ def smooth(shape, color: int, diag, rhs, x):
 
 
 @wp.func
-def cell_residual(diag: wp.array[wp.uint8], rhs: wp.array[float], x: wp.array[float], c: int, i: int, j: int,
-                  k: int, nx: int, ny: int, nz: int):
+def cell_residual(diag: Any, rhs: Any, x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
     """(rhs - A x) at cell c, 0 at inactive cells."""
     d = int(diag[c])
     r = 0.0
@@ -198,7 +211,8 @@ def residual_kernel(
     res: wp.array[float]
 ):
     i, j, k = wp.tid()
-    res[flat_index(i, j, k, ny, nz)] = cell_residual(diag, rhs, x, flat_index(i, j, k, ny, nz), i, j, k, nx, ny, nz)
+    c = flat_index(i, j, k, ny, nz)
+    res[c] = cell_residual(diag, rhs, x, c, i, j, k, nx, ny, nz)
 
 
 def residual(shape, diag, rhs, x, res):
@@ -213,6 +227,29 @@ def child_weight(d: int):
     if d == 0 or d == 1:
         return 0.75
     return 0.25
+
+
+@wp.func
+def restricted_residual(fine_diag: Any, fine_rhs: Any, fine_x: Any, fo: int, fnx: int, fny: int, fnz: int,
+                        ci: int, cj: int, ck: int):
+    """(P^T r / 2) at coarse cell (ci, cj, ck) of the red fine residuals (fine level at offset fo)."""
+    s = 0.0
+    for di in range(-1, 3):
+        i = 2 * ci + di
+        if i >= 0 and i < fnx:
+            wi = child_weight(di)
+            for dj in range(-1, 3):
+                j = 2 * cj + dj
+                if j >= 0 and j < fny:
+                    wij = wi * child_weight(dj)
+                    for dk in range(-1, 3):
+                        k = 2 * ck + dk
+                        # black residuals are 0 after a down-smoother that ends on black
+                        if k >= 0 and k < fnz and ((i + j + k) & 1) == 0:
+                            f = fo + flat_index(i, j, k, fny, fnz)
+                            s += wij * child_weight(dk) * cell_residual(fine_diag, fine_rhs, fine_x, f, i, j, k,
+                                                                        fnx, fny, fnz)
+    return 0.5 * s
 
 
 @wp.kernel
@@ -232,23 +269,7 @@ def residual_restrict_kernel(
     c = flat_index(ci, cj, ck, cny, cnz)
     if coarse_diag[c] == wp.uint8(0):
         return
-    s = 0.0
-    for di in range(-1, 3):
-        i = 2 * ci + di
-        if i >= 0 and i < fnx:
-            wi = child_weight(di)
-            for dj in range(-1, 3):
-                j = 2 * cj + dj
-                if j >= 0 and j < fny:
-                    wij = wi * child_weight(dj)
-                    for dk in range(-1, 3):
-                        k = 2 * ck + dk
-                        # black residuals are 0 after a down-smoother that ends on black
-                        if k >= 0 and k < fnz and ((i + j + k) & 1) == 0:
-                            f = flat_index(i, j, k, fny, fnz)
-                            s += wij * child_weight(dk) * cell_residual(fine_diag, fine_rhs, fine_x, f, i, j, k,
-                                                                        fnx, fny, fnz)
-    coarse_rhs[c] = 0.5 * s
+    coarse_rhs[c] = restricted_residual(fine_diag, fine_rhs, fine_x, 0, fnx, fny, fnz, ci, cj, ck)
 
 
 def residual_restrict(fine_shape, fine_diag, fine_rhs, fine_x, coarse_shape, coarse_diag, coarse_rhs):
@@ -267,8 +288,18 @@ def parent_offset(i: int):
 
 
 @wp.func
-def prolonged(coarse_x: wp.array[float], coarse_diag: wp.array[wp.uint8], i: int, j: int, k: int,
-              cnx: int, cny: int, cnz: int):
+def coarse_value(x: Any, diag: Any, o: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """x at cell (i, j, k) of a level at offset o if it is an active cell of that level, else 0."""
+    v = 0.0
+    if i >= 0 and j >= 0 and k >= 0 and i < nx and j < ny and k < nz:
+        n = o + flat_index(i, j, k, ny, nz)
+        if int(diag[n]) != 0:
+            v = x[n]
+    return v
+
+
+@wp.func
+def prolonged(coarse_x: Any, coarse_diag: Any, co: int, i: int, j: int, k: int, cnx: int, cny: int, cnz: int):
     """(P coarse_x) at fine cell (i, j, k): trilinear interpolation of the 8 nearest coarse cells."""
     ci = i >> 1
     cj = j >> 1
@@ -285,18 +316,41 @@ def prolonged(coarse_x: wp.array[float], coarse_diag: wp.array[wp.uint8], i: int
             wab = wa * wp.where(b == 0, 0.75, 0.25)
             for c in range(2):
                 kk = wp.where(c == 0, ck, ok)
-                s += wab * wp.where(c == 0, 0.75, 0.25) * active_value(coarse_x, coarse_diag, ii, jj, kk, cnx, cny, cnz)
+                s += wab * wp.where(c == 0, 0.75, 0.25) * coarse_value(coarse_x, coarse_diag, co, ii, jj, kk,
+                                                                       cnx, cny, cnz)
     return s
 
 
 @wp.func
-def corrected(x: wp.array[float], diag: wp.array[wp.uint8], coarse_x: wp.array[float], coarse_diag: wp.array[wp.uint8],
-              n: int, i: int, j: int, k: int, cnx: int, cny: int, cnz: int):
+def corrected(x: Any, diag: Any, coarse_x: Any, coarse_diag: Any, co: int, n: int, i: int, j: int, k: int,
+              cnx: int, cny: int, cnz: int):
     """x + P coarse_x at fine cell n = (i, j, k) if it is active, else its x (0)."""
     v = x[n]
-    if diag[n] != wp.uint8(0):
-        v = v + prolonged(coarse_x, coarse_diag, i, j, k, cnx, cny, cnz)
+    if int(diag[n]) != 0:
+        v = v + prolonged(coarse_x, coarse_diag, co, i, j, k, cnx, cny, cnz)
     return v
+
+
+@wp.func
+def prolong_smooth_value(coarse_diag: Any, coarse_x: Any, co: int, cnx: int, cny: int, cnz: int, d: int,
+                         diag: Any, rhs: Any, x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """Gauss-Seidel update of active black cell c (diagonal d) from its red neighbours corrected by P coarse_x."""
+    sj = nz
+    si = ny * nz
+    s = 0.0
+    if i > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c - si, i - 1, j, k, cnx, cny, cnz)
+    if i < nx - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c + si, i + 1, j, k, cnx, cny, cnz)
+    if j > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c - sj, i, j - 1, k, cnx, cny, cnz)
+    if j < ny - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c + sj, i, j + 1, k, cnx, cny, cnz)
+    if k > 0:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c - 1, i, j, k - 1, cnx, cny, cnz)
+    if k < nz - 1:
+        s += corrected(x, diag, coarse_x, coarse_diag, co, c + 1, i, j, k + 1, cnx, cny, cnz)
+    return (rhs[c] + s) / float(d)
 
 
 @wp.kernel
@@ -321,22 +375,7 @@ def prolong_smooth_kernel(
     d = int(diag[c])
     if d == 0:
         return
-    sj = nz
-    si = ny * nz
-    s = 0.0
-    if i > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, c - si, i - 1, j, k, cnx, cny, cnz)
-    if i < nx - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, c + si, i + 1, j, k, cnx, cny, cnz)
-    if j > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, c - sj, i, j - 1, k, cnx, cny, cnz)
-    if j < ny - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, c + sj, i, j + 1, k, cnx, cny, cnz)
-    if k > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, c - 1, i, j, k - 1, cnx, cny, cnz)
-    if k < nz - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, c + 1, i, j, k + 1, cnx, cny, cnz)
-    x[c] = (rhs[c] + s) / float(d)
+    x[c] = prolong_smooth_value(coarse_diag, coarse_x, 0, cnx, cny, cnz, d, diag, rhs, x, c, i, j, k, nx, ny, nz)
 
 
 def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_rhs, fine_x):
@@ -349,33 +388,6 @@ def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, f
     wp.launch(prolong_smooth_kernel, dim=(nx, ny, (nz + 1) // 2),
               inputs=[cnx, cny, cnz, coarse_diag, coarse_x, nx, ny, nz, fine_diag, fine_rhs], outputs=[fine_x],
               device=fine_x.device)
-
-
-@wp.kernel
-def prolong_kernel(
-    cnx: int,
-    cny: int,
-    cnz: int,
-    coarse_diag: wp.array[wp.uint8],
-    coarse_x: wp.array[float],
-    fny: int,
-    fnz: int,
-    fine_diag: wp.array[wp.uint8],
-    fine_x: wp.array[float],
-):
-    i, j, k = wp.tid()
-    f = flat_index(i, j, k, fny, fnz)
-    if fine_diag[f] == wp.uint8(0):
-        return
-    fine_x[f] = fine_x[f] + prolonged(coarse_x, coarse_diag, i, j, k, cnx, cny, cnz)
-
-
-def prolong(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_x):
-    """fine_x += P coarse_x on active fine cells (the unfused reference of ``prolong_smooth``)."""
-    cnx, cny, cnz = coarse_shape
-    wp.launch(prolong_kernel, dim=fine_shape,
-              inputs=[cnx, cny, cnz, coarse_diag, coarse_x, fine_shape[1], fine_shape[2], fine_diag],
-              outputs=[fine_x], device=fine_x.device)
 
 
 @wp.kernel
@@ -407,7 +419,7 @@ def smooth_dot_kernel(
                 if d != 0:
                     xc = x[c]
                     if ((i + j + k + color) & 1) == 0:
-                        xc = (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
+                        xc = smooth_value(d, rhs, x, c, i, j, k, nx, ny, nz)
                         x[c] = xc
                     v += rhs[c] * xc
     s = wp.tile_sum(wp.tile(v))
@@ -428,3 +440,4 @@ def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):
     wp.launch_tiled(smooth_dot_kernel, dim=[(pairs + bd - 1) // bd],
                     inputs=[nx, ny, nz, int(color), diag, rhs, x, state, int(column)], outputs=[dots],
                     block_dim=bd, device=x.device)
+

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from foam_warp.kernels import mg_block
 from foam_warp.kernels import multigrid as mgk
 from foam_warp.kernels import pcg
 from foam_warp.kernels import pressure as pk
@@ -71,30 +72,43 @@ class MultigridPreconditioner:
     """
 
     def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
-                 coarse_sweeps: int = 2, coarsest_size: int = 4):
+                 coarse_sweeps: int = 2, coarsest_size: int = 4, block_levels: bool = True):
         self.device = wp.get_device(device)
         if int(smooth_sweeps) < 1 or int(coarse_sweeps) < 1:
             raise ValueError(f"multigrid needs at least one sweep per level and on the coarsest level, got "
                              f"smooth_sweeps={smooth_sweeps}, coarse_sweeps={coarse_sweeps}")
         self.smooth_sweeps = int(smooth_sweeps)
         self.coarse_sweeps = int(coarse_sweeps)
-        n = int(np.prod(shape))
-        self.levels = [MultigridLevel(tuple(shape), level0_type, level0_diag, None, None)]
-        s = tuple(shape)
-        while max(s) > coarsest_size:
-            s = coarse_shape(s)
-            m = int(np.prod(s))
-            self.levels.append(MultigridLevel(
-                s,
-                wp.zeros(m, dtype=wp.uint8, device=self.device),
-                wp.zeros(m, dtype=wp.uint8, device=self.device),
-                wp.zeros(m, dtype=float, device=self.device),
-                wp.zeros(m, dtype=float, device=self.device),
-            ))
+        shapes = [tuple(shape)]
+        while max(shapes[-1]) > coarsest_size:
+            shapes.append(coarse_shape(shapes[-1]))
+        sizes = [int(np.prod(sh)) for sh in shapes]
+        # The coarse levels that fit one block's shared memory together run as one launch
+        # (kernels/mg_block.py); level 0 never does, its last half-sweep carries the CG's r.z.
+        first_block = len(shapes)
+        if block_levels:
+            while first_block > 1 and sum(sizes[first_block - 1:]) <= mg_block.BLOCK_CELLS:
+                first_block -= 1
+        self.first_block_level = first_block
+        pool = sum(sizes[first_block:])
+        pools = [wp.zeros(pool, dtype=t, device=self.device) for t in (wp.uint8, wp.uint8, float, float)]
+        self._pools = pools
+        meta = []
+        self.levels = [MultigridLevel(shapes[0], level0_type, level0_diag, None, None)]
+        offset = 0
+        for l in range(1, len(shapes)):
+            m = sizes[l]
+            if l >= first_block:
+                arrays = [p[offset: offset + m] for p in pools]
+                meta.append([*shapes[l], offset])
+                offset += m
+            else:
+                arrays = [wp.zeros(m, dtype=t, device=self.device) for t in (wp.uint8, wp.uint8, float, float)]
+            self.levels.append(MultigridLevel(shapes[l], *arrays))
+        self._block_meta = wp.array(np.asarray(meta, np.int32).reshape(-1, 4), dtype=int, device=self.device)
         # where a lone V-cycle (no CG around it) adds its r.z
         self._dots = wp.zeros((1, 3), dtype=float, device=self.device)
         self._state = wp.zeros(2, dtype=wp.int32, device=self.device)
-        self.cell_count = n
 
     @property
     def level_shapes(self):
@@ -119,17 +133,24 @@ class MultigridPreconditioner:
         # half-sweeps after the fused first sweep (down) and the fused prolongation + black (up)
         down = [0, 1] * (self.smooth_sweeps - 1)
         up = [0] + [1, 0] * (self.smooth_sweeps - 1)
-        for l in range(last):
+        # levels smoothed launch by launch down to the block-resident ones (or to the coarsest)
+        launched = min(self.first_block_level, last)
+        for l in range(launched):
             lv, nxt = levels[l], levels[l + 1]
             mgk.smooth_first(lv.shape, lv.level_diag, rhs[l], x[l])
             for color in down:
                 mgk.smooth(lv.shape, color, lv.level_diag, rhs[l], x[l])
             mgk.residual_restrict(lv.shape, lv.level_diag, rhs[l], x[l], nxt.shape, nxt.level_diag, rhs[l + 1])
-        coarsest = levels[last]
-        mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last])
-        half = [0, 1] * (self.coarse_sweeps - 1) + [1, 0] * self.coarse_sweeps
-        self._smooth_sequence(coarsest, rhs[last], x[last], half, last == 0, state, dots)
-        for l in range(last - 1, -1, -1):
+        if self.first_block_level <= last:
+            _, diag_pool, rhs_pool, x_pool = self._pools
+            mg_block.block_vcycle(last - self.first_block_level + 1, self._block_meta, self.smooth_sweeps,
+                                  self.coarse_sweeps, diag_pool, rhs_pool, x_pool)
+        else:
+            coarsest = levels[last]
+            mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last])
+            half = [0, 1] * (self.coarse_sweeps - 1) + [1, 0] * self.coarse_sweeps
+            self._smooth_sequence(coarsest, rhs[last], x[last], half, last == 0, state, dots)
+        for l in range(launched - 1, -1, -1):
             lv, nxt = levels[l], levels[l + 1]
             mgk.prolong_smooth(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_diag, rhs[l], x[l])
             self._smooth_sequence(lv, rhs[l], x[l], up, l == 0, state, dots)
@@ -158,7 +179,7 @@ class PressureSolver:
     stats_capacity = 1024
 
     def __init__(self, grid, config, device, smooth_sweeps: int | None = None, coarse_sweeps: int | None = None,
-                 coarsest_size: int | None = None, use_graphs: bool = True):
+                 coarsest_size: int | None = None, block_levels: bool = True, use_graphs: bool = True):
         self.device = wp.get_device(device)
         self.shape = tuple(int(n) for n in grid.shape)
         self.preconditioner = str(config.preconditioner)
@@ -187,7 +208,8 @@ class PressureSolver:
                 self.shape, self.level_type, self.level_diag, d,
                 smooth_sweeps=MG_SMOOTH_SWEEPS if smooth_sweeps is None else smooth_sweeps,
                 coarse_sweeps=MG_COARSE_SWEEPS if coarse_sweeps is None else coarse_sweeps,
-                coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size)
+                coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size,
+                block_levels=block_levels)
             precondition = self.multigrid.vcycle
         else:
             self.multigrid = None

@@ -1,0 +1,221 @@
+"""The fused multigrid and CG kernels against NumPy references of the unfused steps they replace:
+first sweep, half-sweep, residual + restriction, prolongation + half-sweep, half-sweep + dot,
+the block-resident coarse V-cycle against the launch-per-pass one, and the fused CG's iterates."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import warp as wp
+
+from foam_warp.kernels import multigrid as mgk
+from foam_warp.kernels import pcg
+from foam_warp.kernels import pressure as pk
+from foam_warp.sim.grid import Grid
+from foam_warp.sim.pressure import MultigridPreconditioner, PressureSolver, coarse_shape
+from tests.test_pressure import reference_system, tank_with_obstacle
+
+AIR, FLUID, SOLID = 0, 1, 2
+
+
+def level(ct, device):
+    """(diag array, dense A, active mask) of cell types ``ct``."""
+    A, active = reference_system(ct)
+    level_type = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    diag = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    pk.cell_type_to_level(wp.array(ct, dtype=wp.int32, device=device), level_type)
+    pk.level_diag(ct.shape, level_type, diag)
+    return diag, A, active
+
+
+def colours(shape):
+    i, j, k = np.unravel_index(np.arange(int(np.prod(shape))), shape)
+    return (i + j + k) % 2
+
+
+def np_half_sweep(A, active, rhs, x, colour, col):
+    d = np.diag(A)
+    off = A - np.diag(d)
+    upd = np.where(active, (rhs - off @ x) / np.where(active, d, 1.0), 0.0)
+    out = x.copy()
+    m = active & (col == colour)
+    out[m] = upd[m]
+    return out
+
+
+def random_types(shape, rng):
+    ct = rng.choice([AIR, SOLID, FLUID, FLUID, FLUID, FLUID], size=shape).astype(np.int32)
+    ct[0, 0, 0] = AIR
+    return ct
+
+
+def np_prolong(cshape, cactive, xc, shape):
+    """Trilinear P of the McAdams hierarchy (weights 3/4, 1/4 per axis), inactive coarse cells 0."""
+    xc = np.where(cactive, xc, 0.0).reshape(cshape)
+    out = np.zeros(shape)
+    for idx in np.ndindex(shape):
+        s = 0.0
+        for a in np.ndindex(2, 2, 2):
+            cc = [idx[t] // 2 if a[t] == 0 else idx[t] // 2 + 2 * (idx[t] & 1) - 1 for t in range(3)]
+            w = np.prod([0.75 if a[t] == 0 else 0.25 for t in range(3)])
+            if all(0 <= cc[t] < cshape[t] for t in range(3)):
+                s += w * xc[tuple(cc)]
+        out[idx] = s
+    return out.ravel()
+
+
+def test_first_sweep_is_red_then_black_from_zero(device):
+    rng = np.random.default_rng(11)
+    shape = (6, 5, 7)
+    ct = random_types(shape, rng)
+    diag, A, active = level(ct, device)
+    rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x = wp.array(np.full(ct.size, np.nan, np.float32), device=device)  # anything before
+    mgk.smooth_first(shape, diag, wp.array(rhs, device=device), x)
+    col = colours(shape)
+    want = np_half_sweep(A, active, rhs, np.zeros(ct.size), 0, col)
+    want = np_half_sweep(A, active, rhs, want, 1, col)
+    np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-6)
+    assert np.all(x.numpy()[~active] == 0.0)
+
+
+def test_residual_restrict_is_full_weighting_of_the_residual(device):
+    rng = np.random.default_rng(12)
+    shape = (7, 6, 5)
+    ct = random_types(shape, rng)
+    diag, A, active = level(ct, device)
+    rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    col = colours(shape)
+    x = np_half_sweep(A, active, rhs, np.where(active, rng.standard_normal(ct.size), 0.0), 1, col).astype(np.float32)
+    cshape = coarse_shape(shape)
+    ctype = wp.zeros(int(np.prod(cshape)), dtype=wp.uint8, device=device)
+    cdiag = wp.zeros_like(ctype)
+    mgk.coarsen_cell_type(shape, wp.array(ct.astype(np.uint8).ravel(), device=device), cshape, ctype)
+    pk.level_diag(cshape, ctype, cdiag)
+    crhs = wp.array(np.full(ctype.shape[0], 7.0, np.float32), device=device)
+    mgk.residual_restrict(shape, diag, wp.array(rhs, device=device), wp.array(x, device=device), cshape, cdiag, crhs)
+    r = np.where(active, rhs - A @ x, 0.0)
+    assert np.abs(r[col == 1]).max() < 1e-5  # black rows were just solved
+    cactive = cdiag.numpy() > 0
+    # restriction = P^T / 2, with P the trilinear prolongation
+    P = np.stack([np_prolong(cshape, np.eye(len(cactive))[c] > 0, np.ones(len(cactive)), shape)
+                  for c in range(len(cactive))], axis=1)
+    want = 0.5 * P.T @ r
+    got = crhs.numpy()
+    np.testing.assert_allclose(got[cactive], want[cactive], rtol=1e-4, atol=1e-5)
+    assert np.all(got[~cactive] == 7.0)  # inactive coarse cells are not written
+
+
+def test_prolong_smooth_is_correction_then_black_half_sweep(device):
+    rng = np.random.default_rng(13)
+    shape = (8, 7, 6)
+    ct = random_types(shape, rng)
+    diag, A, active = level(ct, device)
+    cshape = coarse_shape(shape)
+    ctype = wp.zeros(int(np.prod(cshape)), dtype=wp.uint8, device=device)
+    cdiag = wp.zeros_like(ctype)
+    mgk.coarsen_cell_type(shape, wp.array(ct.astype(np.uint8).ravel(), device=device), cshape, ctype)
+    pk.level_diag(cshape, ctype, cdiag)
+    cactive = cdiag.numpy() > 0
+    xc = np.where(cactive, rng.standard_normal(len(cactive)), 0.0).astype(np.float32)
+    rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x = wp.array(x0, device=device)
+    mgk.prolong_smooth(cshape, cdiag, wp.array(xc, device=device), shape, diag, wp.array(rhs, device=device), x)
+    col = colours(shape)
+    corrected = x0 + np.where(active, np_prolong(cshape, cactive, xc, shape), 0.0)
+    want = np_half_sweep(A, active, rhs, corrected, 1, col)
+    got = x.numpy()
+    black = col == 1
+    np.testing.assert_allclose(got[black], want[black], rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(got[~black], x0[~black])  # red cells: left for the red half-sweep
+    # ... which then gives the unfused result
+    mgk.smooth(shape, 0, diag, wp.array(rhs, device=device), x)
+    np.testing.assert_allclose(x.numpy(), np_half_sweep(A, active, rhs, want, 0, col), rtol=1e-5, atol=1e-5)
+
+
+def test_smooth_dot_sums_r_dot_z_into_its_slot(device):
+    rng = np.random.default_rng(14)
+    shape = (5, 6, 7)
+    ct = random_types(shape, rng)
+    diag, A, active = level(ct, device)
+    rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
+    x = wp.array(x0, device=device)
+    dots = wp.zeros((3, 3), dtype=float, device=device)
+    state = wp.array([2, 0], dtype=wp.int32, device=device)
+    mgk.smooth_dot(shape, 0, diag, wp.array(rhs, device=device), x, state, pcg.RZ, dots)
+    want = np_half_sweep(A, active, rhs, x0, 0, colours(shape))
+    np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-5)
+    d = dots.numpy()
+    assert d[2, pcg.RZ] == pytest.approx(float(rhs @ want), rel=1e-5)
+    d[2, pcg.RZ] = 0.0
+    assert np.all(d == 0.0)
+
+
+def test_block_vcycle_matches_the_launched_levels(device):
+    rng = np.random.default_rng(15)
+    shape = (21, 17, 12)
+    ct = tank_with_obstacle(shape)
+    ct[rng.random(shape) < 0.05] = SOLID
+    level_type = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    diag = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    pk.cell_type_to_level(wp.array(ct, dtype=wp.int32, device=device), level_type)
+    pk.level_diag(shape, level_type, diag)
+    active = diag.numpy() > 0
+    r = wp.array(np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32), device=device)
+    out = {}
+    for block in (True, False):
+        mg = MultigridPreconditioner(shape, level_type, diag, device, block_levels=block)
+        mg.rebuild()
+        z = wp.array(np.full(ct.size, np.nan, np.float32), device=device)
+        mg.vcycle(r, z)
+        out[block] = (z.numpy(), mg.first_block_level, len(mg.levels))
+    assert out[True][1] == 1 and out[False][1] == out[False][2]  # 11x9x6 and below fit one block
+    np.testing.assert_allclose(out[True][0], out[False][0], rtol=1e-6, atol=1e-7)
+    assert np.all(out[True][0][~active] == 0.0)
+
+
+@pytest.mark.parametrize("preconditioner", ["jacobi", "mg"])
+def test_fused_cg_follows_the_textbook_recurrence(device, preconditioner):
+    """Iterations, final residual and solution of the fused CG against a float64 NumPy PCG with the
+    same preconditioner (Jacobi exactly; mg through the solver's own V-cycle)."""
+    rng = np.random.default_rng(16)
+    shape = (10, 9, 8)
+    ct = tank_with_obstacle(shape)
+    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
+             for a in range(3)]
+    config = SimpleNamespace(preconditioner=preconditioner, tolerance=1e-5, max_iterations=200)
+    solver = PressureSolver(Grid((0.0, 0.0, 0.0), 0.1, shape), config, device)
+    arrays = [wp.array(a, device=device) for a in (ct, *faces)]
+    solver.assemble(*arrays)
+    b = solver._rhs.numpy().astype(np.float64)
+    A, active = reference_system(ct)
+    d = np.diag(A)
+
+    def M(r):
+        if preconditioner == "jacobi":
+            return np.where(active, r / np.where(active, d, 1.0), 0.0)
+        z = wp.zeros(r.shape[0], dtype=float, device=device)
+        solver.multigrid.vcycle(wp.array(r.astype(np.float32), device=device), z)
+        return z.numpy().astype(np.float64)
+
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = M(r)
+    p = z.copy()
+    rz = r @ z
+    tol_sq = (1e-5 * np.linalg.norm(b)) ** 2
+    it = 0
+    while it < 200 and r @ r > tol_sq:
+        q = A @ p
+        alpha = rz / (p @ q)
+        x += alpha * p
+        r -= alpha * q
+        it += 1
+        z = M(r)
+        rz, rz_old = r @ z, rz
+        p = z + rz / rz_old * p
+    solver.solve()
+    (stats,) = solver.read_stats()
+    assert stats["converged"] and abs(stats["iterations"] - it) <= 1
+    np.testing.assert_allclose(solver.pressure.numpy().ravel(), x, rtol=0, atol=1e-4 * np.abs(x).max())
