@@ -9,7 +9,9 @@ then the captured substep replayed). Every repetition is timed on the host betwe
 synchronisations (``benchmarks.timing.measure``). Results in milliseconds: ``median_ms,
 min_ms, max_ms`` after warm-up, with the sizes and the device.
 
-``python -m benchmarks.flip_cases --device cuda --res 128 --particles 2000000`` prints JSON.
+``python -m benchmarks.flip_cases --device cuda --res 128 --particles 2000000`` prints JSON;
+``python -m benchmarks.flip_cases --device cuda --res 150 --particles 1700000 --p2g`` times P2G by both
+methods in seeding order and shuffled and prints its per-kernel breakdown.
 """
 from __future__ import annotations
 
@@ -26,8 +28,9 @@ from foam_warp.sim.emitters import seed_blocks
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.solver import FlipSolver
 from foam_warp.sim.state import GridState, TransferState, WaterState
-from foam_warp.sim.transfer import default_method, particles_to_grid
+from foam_warp.sim.transfer import METHODS, default_method, particles_to_grid
 
+from . import timing
 from .timing import measure
 
 PARTICLES_PER_CELL = 8
@@ -170,13 +173,38 @@ def run_all(device, n_particles: int = 2_000_000, res: int = 128, repeat: int = 
     ]
 
 
+def p2g_report(device, n_particles: int, res: int, repeat: int = 20, log=print) -> list[dict]:
+    """P2G by both methods on the column in seeding order and shuffled (graph-launched times), then
+    the per-kernel breakdown of the default method on each order (``timing.kernel_breakdown``)."""
+    device = wp.get_device(device)
+    rows = []
+    for shuffle in (False, True):
+        for method in METHODS:
+            r = bench_p2g(device, n_particles, res, shuffle=shuffle, repeat=repeat, method=method)
+            log(json.dumps({k: r[k] for k in ("method", "shuffled", "particles", "res", "median_ms", "min_ms")}))
+            rows.append(r)
+    if device.is_cuda:
+        for shuffle in (False, True):
+            arrays = FlipArrays(device, n_particles, res, shuffle)
+            breakdown = timing.kernel_breakdown(arrays.p2g, device)
+            timing.print_breakdown(f"P2G ({default_method(device)}, {'shuffled' if shuffle else 'seeding order'}, "
+                                   f"{arrays.sizes['particles']} particles, {res}^3)", breakdown, log)
+            rows.append({"case": "p2g_breakdown", "shuffled": shuffle, **breakdown})
+    return rows
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
     parser.add_argument("--particles", type=int, default=2_000_000)
     parser.add_argument("--res", type=int, default=128)
     parser.add_argument("--repeat", type=int, default=20)
+    parser.add_argument("--p2g", action="store_true",
+                        help="only P2G: both methods, seeding order and shuffled, and the per-kernel breakdown")
     args = parser.parse_args(argv)
+    if args.p2g:
+        p2g_report(args.device, args.particles, args.res, args.repeat)
+        return
     results = run_all(args.device, args.particles, args.res, args.repeat)
     print(json.dumps({"warp": wp.__version__, "results": results}, indent=2))
 

@@ -1,6 +1,7 @@
 """Multigrid parameter sweep and per-kernel breakdown of one pressure solve.
 
     python -m benchmarks.mg_sweep --device cuda --res 150 64 256 --out results/mg_sweep.json
+    python -m benchmarks.mg_sweep --device cuda --res 150 256 64 --configs default --out results/mg_default.json
 
 For every (smooth sweeps, coarse sweeps, coarsest size) in ``CONFIGS`` and every grid size, times
 one projection of the res^3 dam break (``pressure_cases.bench_pressure``, preconditioner mg) and
@@ -12,26 +13,28 @@ shows where the time goes rather than what it totals.
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import sys
 from pathlib import Path
 
 import warp as wp
 
+from foam_warp.io.atomic import atomic_write_json
+
+from . import timing
 from .pressure_cases import bench_pressure, projection_case
 
 # (smooth sweeps per level and direction, sweeps each way on the coarsest level, coarsest size)
 CONFIGS = [(2, 2, 4), (1, 2, 4), (3, 2, 4), (2, 4, 8), (2, 8, 8), (1, 4, 8), (2, 8, 16), (1, 8, 16), (2, 16, 16)]
 
 
-def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print) -> list[dict]:
+def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print, block_levels: bool = True) -> list[dict]:
     rows = []
     for res in sizes:
         for smooth, coarse, coarsest in configs:
             r = bench_pressure(device, res, "mg", warmup=2, repeat=repeat, smooth_sweeps=smooth,
-                               coarse_sweeps=coarse, coarsest_size=coarsest)
-            row = {"res": res, "smooth": smooth, "coarse": coarse, "coarsest": coarsest,
+                               coarse_sweeps=coarse, coarsest_size=coarsest, block_levels=block_levels)
+            row = {"res": res, "smooth": smooth, "coarse": coarse, "coarsest": coarsest, "block_levels": block_levels,
                    "median_ms": r["median_ms"], "iterations": r.get("iterations"),
                    "converged": r.get("converged"), "levels": r.get("levels")}
             log(json.dumps(row))
@@ -39,21 +42,11 @@ def sweep(device, sizes, configs=CONFIGS, repeat: int = 10, log=print) -> list[d
     return rows
 
 
-def kernel_breakdown(device, res: int) -> dict:
+def kernel_breakdown(device, res: int, **solver_options) -> dict:
     """Per-kernel GPU time and launch count of one eager mg projection of the res^3 dam break."""
-    solver, _, _, _, run = projection_case(device, res, "mg", use_graphs=False)
-    run()
-    wp.synchronize_device(device)
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
-    run()
-    results = wp.timing_end()
-    agg = collections.defaultdict(lambda: [0, 0.0])
-    for r in results:
-        agg[r.name][0] += 1
-        agg[r.name][1] += r.elapsed
-    kernels = sorted(({"name": k, "ms": v[1], "count": v[0]} for k, v in agg.items()), key=lambda d: -d["ms"])
-    return {"res": res, "total_ms": sum(k["ms"] for k in kernels), "launches": sum(k["count"] for k in kernels),
-            "solve": solver.read_stats()[-1], "kernels": kernels}
+    solver, _, _, _, run = projection_case(device, res, "mg", use_graphs=False, **solver_options)
+    out = timing.kernel_breakdown(run, device)
+    return {"res": res, **solver_options, "solve": solver.read_stats()[-1], **out}
 
 
 def main(argv=None) -> int:
@@ -61,6 +54,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cuda")
     p.add_argument("--res", type=int, nargs="+", default=[150, 64, 256])
     p.add_argument("--repeat", type=int, default=10)
+    p.add_argument("--configs", choices=["all", "default"], default="all",
+                   help="the whole parameter sweep, or only the default (2, 2, 4) with and without the block level")
     p.add_argument("--out", default="mg_sweep.json")
     args = p.parse_args(argv)
     wp.config.quiet = True
@@ -68,11 +63,16 @@ def main(argv=None) -> int:
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         p.error("--device cuda: Warp finds no CUDA device here")
     device = wp.get_device(args.device)
-    out = {"device": device.name, "sweep": sweep(device, args.res, repeat=args.repeat)}
+    configs = CONFIGS if args.configs == "all" else CONFIGS[:1]
+    out = {"device": device.name, "sweep": sweep(device, args.res, configs, repeat=args.repeat)}
+    if args.configs == "default":
+        out["sweep_launched_levels"] = sweep(device, args.res, configs, repeat=args.repeat, block_levels=False)
     if device.is_cuda:
         out["breakdown"] = kernel_breakdown(device, args.res[0])
+        timing.print_breakdown(f"mg projection {args.res[0]}^3, iterations {out['breakdown']['solve']['iterations']}",
+                               out["breakdown"])
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    atomic_write_json(args.out, out)
     print(f"wrote {args.out}")
     return 0
 
