@@ -15,8 +15,8 @@ from .pressure import flat_index
 
 # Cells the block holds in shared memory (x and rhs, 4 B each: 64 KiB in all), threads per block.
 BLOCK_CELLS = 8192
-BLOCK_DIM = 1024
-wp.set_module_options({"block_dim": BLOCK_DIM})
+BLOCK_DIM = 512
+wp.set_module_options({"block_dim": BLOCK_DIM, "max_unroll": 1})
 _BLOCK_CELLS = wp.constant(BLOCK_CELLS)
 
 
@@ -140,8 +140,7 @@ def block_vcycle_kernel(
                         d = int(diag[c])
                         if d != 0:
                             if h == 0:
-                                v = prolong_smooth_value(diag, X, co, cnx, cny, cnz, d, diag, B, X, c, i, j, k,
-                                                         nx, ny, nz)
+                                v = prolong_smooth_value(X, co, cnx, cny, cnz, d, diag, B, X, c, i, j, k, nx, ny, nz)
                             else:
                                 v = smooth_value(d, B, X, c, i, j, k, nx, ny, nz)
                             ok = True

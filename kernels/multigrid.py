@@ -36,6 +36,10 @@ import warp as wp
 from .common import AIR, FLUID, SOLID
 from .pressure import flat_index
 
+# Unrolling the 4 x 4 x 4 restriction and 6 x 8 prolongation loops costs 150 to 250 registers a
+# thread and with them the occupancy these memory-bound kernels need; so no loop unrolls.
+wp.set_module_options({"max_unroll": 1})
+
 
 @wp.kernel
 def coarsen_cell_type_kernel(
@@ -233,7 +237,7 @@ def child_weight(d: int):
 def restricted_residual(fine_diag: Any, fine_rhs: Any, fine_x: Any, fo: int, fnx: int, fny: int, fnz: int,
                         ci: int, cj: int, ck: int):
     """(P^T r / 2) at coarse cell (ci, cj, ck) of the red fine residuals (fine level at offset fo)."""
-    s = 0.0
+    s = float(0.0)
     for di in range(-1, 3):
         i = 2 * ci + di
         if i >= 0 and i < fnx:
@@ -288,18 +292,16 @@ def parent_offset(i: int):
 
 
 @wp.func
-def coarse_value(x: Any, diag: Any, o: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
-    """x at cell (i, j, k) of a level at offset o if it is an active cell of that level, else 0."""
-    v = 0.0
+def coarse_value(x: Any, o: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """x at cell (i, j, k) of a level at offset o, 0 outside it (x is 0 at inactive cells)."""
+    v = float(0.0)
     if i >= 0 and j >= 0 and k >= 0 and i < nx and j < ny and k < nz:
-        n = o + flat_index(i, j, k, ny, nz)
-        if int(diag[n]) != 0:
-            v = x[n]
+        v = x[o + flat_index(i, j, k, ny, nz)]
     return v
 
 
 @wp.func
-def prolonged(coarse_x: Any, coarse_diag: Any, co: int, i: int, j: int, k: int, cnx: int, cny: int, cnz: int):
+def prolonged(coarse_x: Any, co: int, i: int, j: int, k: int, cnx: int, cny: int, cnz: int):
     """(P coarse_x) at fine cell (i, j, k): trilinear interpolation of the 8 nearest coarse cells."""
     ci = i >> 1
     cj = j >> 1
@@ -307,7 +309,7 @@ def prolonged(coarse_x: Any, coarse_diag: Any, co: int, i: int, j: int, k: int, 
     oi = ci + parent_offset(i)
     oj = cj + parent_offset(j)
     ok = ck + parent_offset(k)
-    s = 0.0
+    s = float(0.0)
     for a in range(2):
         ii = wp.where(a == 0, ci, oi)
         wa = wp.where(a == 0, 0.75, 0.25)
@@ -316,40 +318,28 @@ def prolonged(coarse_x: Any, coarse_diag: Any, co: int, i: int, j: int, k: int, 
             wab = wa * wp.where(b == 0, 0.75, 0.25)
             for c in range(2):
                 kk = wp.where(c == 0, ck, ok)
-                s += wab * wp.where(c == 0, 0.75, 0.25) * coarse_value(coarse_x, coarse_diag, co, ii, jj, kk,
-                                                                       cnx, cny, cnz)
+                s += wab * wp.where(c == 0, 0.75, 0.25) * coarse_value(coarse_x, co, ii, jj, kk, cnx, cny, cnz)
     return s
 
 
 @wp.func
-def corrected(x: Any, diag: Any, coarse_x: Any, coarse_diag: Any, co: int, n: int, i: int, j: int, k: int,
-              cnx: int, cny: int, cnz: int):
-    """x + P coarse_x at fine cell n = (i, j, k) if it is active, else its x (0)."""
-    v = x[n]
-    if int(diag[n]) != 0:
-        v = v + prolonged(coarse_x, coarse_diag, co, i, j, k, cnx, cny, cnz)
-    return v
-
-
-@wp.func
-def prolong_smooth_value(coarse_diag: Any, coarse_x: Any, co: int, cnx: int, cny: int, cnz: int, d: int,
-                         diag: Any, rhs: Any, x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
-    """Gauss-Seidel update of active black cell c (diagonal d) from its red neighbours corrected by P coarse_x."""
-    sj = nz
-    si = ny * nz
-    s = 0.0
-    if i > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c - si, i - 1, j, k, cnx, cny, cnz)
-    if i < nx - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c + si, i + 1, j, k, cnx, cny, cnz)
-    if j > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c - sj, i, j - 1, k, cnx, cny, cnz)
-    if j < ny - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c + sj, i, j + 1, k, cnx, cny, cnz)
-    if k > 0:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c - 1, i, j, k - 1, cnx, cny, cnz)
-    if k < nz - 1:
-        s += corrected(x, diag, coarse_x, coarse_diag, co, c + 1, i, j, k + 1, cnx, cny, cnz)
+def prolong_smooth_value(coarse_x: Any, co: int, cnx: int, cny: int, cnz: int, d: int, diag: Any, rhs: Any,
+                         x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
+    """Gauss-Seidel update of active black cell c (diagonal d) from its red neighbours, each active
+    one corrected by P coarse_x; neighbours in the order of ``zeroed_neighbour_sum``."""
+    s = float(0.0)
+    for nb in range(6):
+        axis = nb >> 1
+        step = 2 * (nb & 1) - 1
+        ni = i + wp.where(axis == 0, step, 0)
+        nj = j + wp.where(axis == 1, step, 0)
+        nk = k + wp.where(axis == 2, step, 0)
+        if ni >= 0 and nj >= 0 and nk >= 0 and ni < nx and nj < ny and nk < nz:
+            n = c + (ni - i) * ny * nz + (nj - j) * nz + (nk - k)
+            v = x[n]
+            if int(diag[n]) != 0:
+                v = v + prolonged(coarse_x, co, ni, nj, nk, cnx, cny, cnz)
+            s += v
     return (rhs[c] + s) / float(d)
 
 
@@ -375,7 +365,7 @@ def prolong_smooth_kernel(
     d = int(diag[c])
     if d == 0:
         return
-    x[c] = prolong_smooth_value(coarse_diag, coarse_x, 0, cnx, cny, cnz, d, diag, rhs, x, c, i, j, k, nx, ny, nz)
+    x[c] = prolong_smooth_value(coarse_x, 0, cnx, cny, cnz, d, diag, rhs, x, c, i, j, k, nx, ny, nz)
 
 
 def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_rhs, fine_x):
@@ -396,6 +386,7 @@ def smooth_dot_kernel(
     ny: int,
     nz: int,
     color: int,
+    blocks: int,
     diag: wp.array[wp.uint8],
     rhs: wp.array[float],
     x: wp.array[float],
@@ -405,9 +396,8 @@ def smooth_dot_kernel(
 ):
     block, lane = wp.tid()
     half = (nz + 1) // 2
-    m = block * wp.block_dim() + lane
     v = float(0.0)
-    if m < nx * ny * half:
+    for m in range(block * wp.block_dim() + lane, nx * ny * half, blocks * wp.block_dim()):
         kk = m % half
         j = (m / half) % ny
         i = m / (half * ny)
@@ -427,17 +417,21 @@ def smooth_dot_kernel(
         wp.atomic_add(dots, state[0], column, s[0])
 
 
-def reduction_block_dim(device) -> int:
-    """Threads per block of the reducing kernels: 256 on CUDA; 1 on the CPU, whose blocks hold one thread."""
-    return 256 if wp.get_device(device).is_cuda else 1
+def reduction_launch(n: int, device) -> tuple[int, int]:
+    """(blocks, threads per block) of a reducing kernel over n items, each thread looping over
+    every (blocks * threads)-th item and each block adding one atomic. CUDA: 256 threads, at most 8
+    blocks per SM (few atomics on the one address); the CPU: one block of one thread, a serial sum."""
+    device = wp.get_device(device)
+    if not device.is_cuda:
+        return 1, 1
+    bd = 256
+    return max(1, min((n + bd - 1) // bd, 8 * device.sm_count)), bd
 
 
 def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):
     """A half-sweep of ``color`` that then adds sum(rhs * x) over all cells to dots[state[0], column]."""
     nx, ny, nz = shape
-    bd = reduction_block_dim(x.device)
-    pairs = nx * ny * ((nz + 1) // 2)
-    wp.launch_tiled(smooth_dot_kernel, dim=[(pairs + bd - 1) // bd],
-                    inputs=[nx, ny, nz, int(color), diag, rhs, x, state, int(column)], outputs=[dots],
+    blocks, bd = reduction_launch(nx * ny * ((nz + 1) // 2), x.device)
+    wp.launch_tiled(smooth_dot_kernel, dim=[blocks],
+                    inputs=[nx, ny, nz, int(color), blocks, diag, rhs, x, state, int(column)], outputs=[dots],
                     block_dim=bd, device=x.device)
-

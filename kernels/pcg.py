@@ -10,16 +10,17 @@ multigrid V-cycle's last half-sweep, ``multigrid.smooth_dot``) and a one-thread 
 Scalars stay on the device. ``dots`` (maxiter + 1, 3) holds per iteration slot s the dot products
 r.z (column ``RZ``), p.q (``PQ``) and r.r (``RR``) of iterate s, zeroed once per solve, so no
 kernel resets an accumulator; ``state`` is [iteration, condition] (int32), the condition feeding
-``wp.capture_while``. Reductions sum each block's values with ``wp.tile_sum`` and add one atomic
-per block: on the CPU, blocks hold one thread and run in order, so the CPU sums are
-deterministic; on CUDA the order of the block atomics, and so the last bits, may vary.
+``wp.capture_while``. Reductions (``multigrid.reduction_launch``) loop each thread over a strided
+share of the cells, sum each block's values with ``wp.tile_sum`` and add one atomic per block: on
+the CPU that is one thread summing in cell order, deterministic; on CUDA the order of the block
+atomics, and so the last bits, may vary from run to run.
 
 Every vector is 0 at inactive cells (``diag`` 0) and the kernels only write active cells, so the
 operator sums neighbours without reading their ``diag``.
 """
 import warp as wp
 
-from .multigrid import zeroed_neighbour_sum
+from .multigrid import reduction_launch, zeroed_neighbour_sum
 
 RZ = 0
 PQ = 1
@@ -27,15 +28,15 @@ RR = 2
 
 
 @wp.kernel
-def init_kernel(n: int, r: wp.array[float], p: wp.array[float], q: wp.array[float], dots: wp.array2d[float]):
+def init_kernel(n: int, blocks: int, r: wp.array[float], p: wp.array[float], q: wp.array[float],
+                dots: wp.array2d[float]):
     block, lane = wp.tid()
-    c = block * wp.block_dim() + lane
     v = float(0.0)
-    if c < n:
+    for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
         b = r[c]
         p[c] = 0.0
         q[c] = 0.0
-        v = b * b
+        v += b * b
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
         wp.atomic_add(dots, 0, RR, s[0])
@@ -66,12 +67,11 @@ def direction_kernel(diag: wp.array[wp.uint8], z: wp.array[float], state: wp.arr
 
 
 @wp.kernel
-def operator_dot_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], p: wp.array[float],
+def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float],
                         state: wp.array[int], q: wp.array[float], dots: wp.array2d[float]):
     block, lane = wp.tid()
-    c = block * wp.block_dim() + lane
     v = float(0.0)
-    if c < nx * ny * nz:
+    for c in range(block * wp.block_dim() + lane, nx * ny * nz, blocks * wp.block_dim()):
         d = int(diag[c])
         if d != 0:
             k = c % nz
@@ -80,29 +80,28 @@ def operator_dot_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], p: 
             pc = p[c]
             qc = float(d) * pc - zeroed_neighbour_sum(p, c, i, j, k, nx, ny, nz)
             q[c] = qc
-            v = pc * qc
+            v += pc * qc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
         wp.atomic_add(dots, state[0], PQ, s[0])
 
 
 @wp.kernel
-def update_dot_kernel(n: int, diag: wp.array[wp.uint8], p: wp.array[float], q: wp.array[float],
+def update_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float], q: wp.array[float],
                       state: wp.array[int], x: wp.array[float], r: wp.array[float], dots: wp.array2d[float]):
     block, lane = wp.tid()
-    c = block * wp.block_dim() + lane
     it = state[0]
+    pq = dots[it, PQ]
+    alpha = float(0.0)
+    if pq != 0.0:
+        alpha = dots[it, RZ] / pq
     v = float(0.0)
-    if c < n:
+    for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
         if diag[c] != wp.uint8(0):
-            pq = dots[it, PQ]
-            alpha = float(0.0)
-            if pq != 0.0:
-                alpha = dots[it, RZ] / pq
             x[c] = x[c] + alpha * p[c]
             rc = r[c] - alpha * q[c]
             r[c] = rc
-            v = rc * rc
+            v += rc * rc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
         wp.atomic_add(dots, it + 1, RR, s[0])
@@ -116,33 +115,29 @@ def check_kernel(maxiter: int, dots: wp.array2d[float], tol_sq: wp.array[float],
 
 
 @wp.kernel
-def jacobi_dot_kernel(n: int, diag: wp.array[wp.uint8], r: wp.array[float], state: wp.array[int],
+def jacobi_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], r: wp.array[float], state: wp.array[int],
                       z: wp.array[float], dots: wp.array2d[float]):
     block, lane = wp.tid()
-    c = block * wp.block_dim() + lane
     v = float(0.0)
-    if c < n:
+    for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
         d = int(diag[c])
-        zc = 0.0
+        zc = float(0.0)
         if d != 0:
             rc = r[c]
             zc = rc / float(d)
-            v = rc * zc
+            v += rc * zc
         z[c] = zc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
         wp.atomic_add(dots, state[0], RZ, s[0])
 
 
-def _blocks(n: int, bd: int) -> int:
-    return (n + bd - 1) // bd
-
-
-def init(r, p, q, dots, block_dim: int):
+def init(r, p, q, dots):
     """p = q = 0 and dots[0, RR] += b . b for r = b (dots must be zeroed before)."""
     n = int(r.shape[0])
-    wp.launch_tiled(init_kernel, dim=[_blocks(n, block_dim)], inputs=[n, r, p, q], outputs=[dots],
-                    block_dim=block_dim, device=r.device)
+    blocks, bd = reduction_launch(n, r.device)
+    wp.launch_tiled(init_kernel, dim=[blocks], inputs=[n, blocks, r, p, q], outputs=[dots], block_dim=bd,
+                    device=r.device)
 
 
 def start(tolerance: float, maxiter: int, dots, tol_sq, state):
@@ -156,18 +151,20 @@ def direction(diag, z, state, dots, p):
     wp.launch(direction_kernel, dim=p.shape[0], inputs=[diag, z, state, dots], outputs=[p], device=p.device)
 
 
-def operator_dot(shape, diag, p, state, q, dots, block_dim: int):
+def operator_dot(shape, diag, p, state, q, dots):
     """q = A p on active cells and dots[state[0], PQ] += p . q."""
     nx, ny, nz = shape
-    wp.launch_tiled(operator_dot_kernel, dim=[_blocks(nx * ny * nz, block_dim)], inputs=[nx, ny, nz, diag, p, state],
-                    outputs=[q, dots], block_dim=block_dim, device=q.device)
+    blocks, bd = reduction_launch(nx * ny * nz, q.device)
+    wp.launch_tiled(operator_dot_kernel, dim=[blocks], inputs=[nx, ny, nz, blocks, diag, p, state],
+                    outputs=[q, dots], block_dim=bd, device=q.device)
 
 
-def update_dot(diag, p, q, state, x, r, dots, block_dim: int):
+def update_dot(diag, p, q, state, x, r, dots):
     """alpha = r.z / p.q; x += alpha p, r -= alpha q on active cells; dots[state[0] + 1, RR] += r . r."""
     n = int(r.shape[0])
-    wp.launch_tiled(update_dot_kernel, dim=[_blocks(n, block_dim)], inputs=[n, diag, p, q, state],
-                    outputs=[x, r, dots], block_dim=block_dim, device=r.device)
+    blocks, bd = reduction_launch(n, r.device)
+    wp.launch_tiled(update_dot_kernel, dim=[blocks], inputs=[n, blocks, diag, p, q, state],
+                    outputs=[x, r, dots], block_dim=bd, device=r.device)
 
 
 def check(maxiter: int, dots, tol_sq, state):
@@ -175,11 +172,12 @@ def check(maxiter: int, dots, tol_sq, state):
     wp.launch(check_kernel, dim=1, inputs=[int(maxiter), dots, tol_sq], outputs=[state], device=state.device)
 
 
-def jacobi_dot(diag, r, state, z, dots, block_dim: int):
+def jacobi_dot(diag, r, state, z, dots):
     """z = D^-1 r (0 at inactive cells) and dots[state[0], RZ] += r . z."""
     n = int(r.shape[0])
-    wp.launch_tiled(jacobi_dot_kernel, dim=[_blocks(n, block_dim)], inputs=[n, diag, r, state], outputs=[z, dots],
-                    block_dim=block_dim, device=r.device)
+    blocks, bd = reduction_launch(n, r.device)
+    wp.launch_tiled(jacobi_dot_kernel, dim=[blocks], inputs=[n, blocks, diag, r, state], outputs=[z, dots],
+                    block_dim=bd, device=r.device)
 
 
 @wp.kernel

@@ -32,7 +32,6 @@ class FusedCG:
         self.maxiter = int(maxiter)
         self.device_loop = bool(device_loop)
         d = r.device
-        self.block_dim = 256 if d.is_cuda else 1
         n = int(r.shape[0])
         self.z = wp.zeros(n, dtype=float, device=d)
         self.p = wp.zeros(n, dtype=float, device=d)
@@ -44,7 +43,7 @@ class FusedCG:
 
     def run(self) -> None:
         self.dots.zero_()
-        pcg.init(self.r, self.p, self.q, self.dots, self.block_dim)
+        pcg.init(self.r, self.p, self.q, self.dots)
         pcg.start(self.tolerance, self.maxiter, self.dots, self.tol_sq, self.state)
         self.precondition(self.r, self.z, self.state, self.dots)
         if self.device_loop:
@@ -54,9 +53,8 @@ class FusedCG:
                 self.iteration()
 
     def iteration(self) -> None:
-        bd = self.block_dim
         pcg.direction(self.diag, self.z, self.state, self.dots, self.p)
-        pcg.operator_dot(self.shape, self.diag, self.p, self.state, self.q, self.dots, bd)
-        pcg.update_dot(self.diag, self.p, self.q, self.state, self.x, self.r, self.dots, bd)
+        pcg.operator_dot(self.shape, self.diag, self.p, self.state, self.q, self.dots)
+        pcg.update_dot(self.diag, self.p, self.q, self.state, self.x, self.r, self.dots)
         pcg.check(self.maxiter, self.dots, self.tol_sq, self.state)
         self.precondition(self.r, self.z, self.state, self.dots)

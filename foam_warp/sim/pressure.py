@@ -225,7 +225,7 @@ class PressureSolver:
         self._graph_key = None
 
     def _jacobi(self, r, z, state, dots):
-        pcg.jacobi_dot(self.level_diag, r, state, z, dots, self._cg.block_dim)
+        pcg.jacobi_dot(self.level_diag, r, state, z, dots)
 
     def project(self, cell_type, face_u, face_v, face_w) -> None:
         """Solves A p = -div u on FLUID cells and subtracts grad p from the faces (in place).
