@@ -392,7 +392,7 @@ def smooth_dot_kernel(
     x: wp.array[float],
     state: wp.array[int],
     column: int,
-    dots: wp.array2d[float],
+    dots: wp.array3d[float],
 ):
     block, lane = wp.tid()
     half = (nz + 1) // 2
@@ -414,22 +414,35 @@ def smooth_dot_kernel(
                     v += rhs[c] * xc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
-        wp.atomic_add(dots, state[0], column, s[0])
+        dots[state[0], column, block] = s[0]
+
+
+# Most blocks of a reducing kernel: each writes its partial sum into its own slot of the dot-product
+# record (``pcg.py``), which the readers sum in a fixed order.
+REDUCTION_BLOCKS = 1024
+
+
+def reduction_slots(device) -> int:
+    """Most blocks of a reducing kernel on ``device`` (the length of a dot product's record of
+    partial sums): 8 per SM up to ``REDUCTION_BLOCKS`` on CUDA, 1 on the CPU."""
+    device = wp.get_device(device)
+    return min(8 * device.sm_count, REDUCTION_BLOCKS) if device.is_cuda else 1
 
 
 def reduction_launch(n: int, device) -> tuple[int, int]:
     """(blocks, threads per block) of a reducing kernel over n items, each thread looping over
-    every (blocks * threads)-th item and each block adding one atomic. CUDA: 256 threads, at most 8
-    blocks per SM (few atomics on the one address); the CPU: one block of one thread, a serial sum."""
+    every (blocks * threads)-th item: 256 threads on CUDA, one block of one thread on the CPU (a
+    serial sum)."""
     device = wp.get_device(device)
     if not device.is_cuda:
         return 1, 1
     bd = 256
-    return max(1, min((n + bd - 1) // bd, 8 * device.sm_count)), bd
+    return max(1, min((n + bd - 1) // bd, reduction_slots(device))), bd
 
 
 def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):
-    """A half-sweep of ``color`` that then adds sum(rhs * x) over all cells to dots[state[0], column]."""
+    """A half-sweep of ``color`` that then records sum(rhs * x) over all cells as the partial sums
+    dots[state[0], column, block] of its blocks (``pcg.dot_total`` adds them up)."""
     nx, ny, nz = shape
     blocks, bd = reduction_launch(nx * ny * ((nz + 1) // 2), x.device)
     wp.launch_tiled(smooth_dot_kernel, dim=[blocks],

@@ -7,29 +7,39 @@ dot product fused into the kernel that produces its operands: one launch for p, 
 with p.q, one for x and r with r.r, one for z = M r with r.z (``jacobi_dot`` here, or the
 multigrid V-cycle's last half-sweep, ``multigrid.smooth_dot``) and a one-thread check.
 
-Scalars stay on the device. ``dots`` (maxiter + 1, 3) holds per iteration slot s the dot products
-r.z (column ``RZ``), p.q (``PQ``) and r.r (``RR``) of iterate s, zeroed once per solve, so no
-kernel resets an accumulator; ``state`` is [iteration, condition] (int32), the condition feeding
-``wp.capture_while``. Reductions (``multigrid.reduction_launch``) loop each thread over a strided
-share of the cells, sum each block's values with ``wp.tile_sum`` and add one atomic per block: on
-the CPU that is one thread summing in cell order, deterministic; on CUDA the order of the block
-atomics, and so the last bits, may vary from run to run.
+Scalars stay on the device. ``dots`` (maxiter + 1, 3, ``reduction_slots``) holds per iteration
+slot s the dot products r.z (column ``RZ``), p.q (``PQ``) and r.r (``RR``) of iterate s as one
+partial sum per block, zeroed once per solve, so no kernel resets an accumulator; ``state`` is
+[iteration, condition] (int32), the condition feeding ``wp.capture_while``. Reductions
+(``multigrid.reduction_launch``) loop each thread over a strided share of the cells and sum each
+block's values with ``wp.tile_sum`` into the block's slot; a reader adds the slots in a fixed
+order (``dot_total``). No float atomics: a solve gives the same bits run after run, on CUDA as on
+the CPU (where one thread sums in cell order).
 
 Every vector is 0 at inactive cells (``diag`` 0) and the kernels only write active cells, so the
 operator sums neighbours without reading their ``diag``.
 """
 import warp as wp
 
-from .multigrid import reduction_launch, zeroed_neighbour_sum
+from .multigrid import REDUCTION_BLOCKS, reduction_launch, reduction_slots, zeroed_neighbour_sum
 
 RZ = 0
 PQ = 1
 RR = 2
+_BLOCKS = wp.constant(REDUCTION_BLOCKS)
+
+
+@wp.func
+def dot_total(dots: wp.array3d[float], slot: int, column: int):
+    """The dot product recorded in dots[slot, column]: its blocks' partial sums added in a fixed
+    order (cooperative: every thread of the block must call it). Slots past the array's last axis
+    (``reduction_slots`` long) read as 0."""
+    return wp.tile_sum(wp.tile_load(dots, shape=(1, 1, _BLOCKS), offset=(slot, column, 0)))[0]
 
 
 @wp.kernel
 def init_kernel(n: int, blocks: int, r: wp.array[float], p: wp.array[float], q: wp.array[float],
-                dots: wp.array2d[float]):
+                dots: wp.array3d[float]):
     block, lane = wp.tid()
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
@@ -39,36 +49,39 @@ def init_kernel(n: int, blocks: int, r: wp.array[float], p: wp.array[float], q: 
         v += b * b
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
-        wp.atomic_add(dots, 0, RR, s[0])
+        dots[0, RR, block] = s[0]
 
 
 @wp.kernel
-def start_kernel(tolerance: float, maxiter: int, dots: wp.array2d[float], tol_sq: wp.array[float],
+def start_kernel(tolerance: float, maxiter: int, dots: wp.array3d[float], tol_sq: wp.array[float],
                  state: wp.array[int]):
-    a = tolerance * wp.sqrt(dots[0, RR])
-    tol_sq[0] = a * a
-    state[0] = 0
-    state[1] = wp.where(maxiter > 0 and dots[0, RR] > a * a, 1, 0)
+    _block, lane = wp.tid()
+    bb = dot_total(dots, 0, RR)
+    a = tolerance * wp.sqrt(bb)
+    if lane == 0:
+        tol_sq[0] = a * a
+        state[0] = 0
+        state[1] = wp.where(maxiter > 0 and bb > a * a, 1, 0)
 
 
 @wp.kernel
-def direction_kernel(diag: wp.array[wp.uint8], z: wp.array[float], state: wp.array[int], dots: wp.array2d[float],
-                     p: wp.array[float]):
-    c = wp.tid()
-    if diag[c] == wp.uint8(0):
-        return
+def direction_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], z: wp.array[float], state: wp.array[int],
+                     dots: wp.array3d[float], p: wp.array[float]):
+    block, lane = wp.tid()
     it = state[0]
+    rz = dot_total(dots, it, RZ)
+    old = dot_total(dots, wp.max(it - 1, 0), RZ)
     beta = float(0.0)
-    if it > 0:
-        old = dots[it - 1, RZ]
-        if old != 0.0:
-            beta = dots[it, RZ] / old
-    p[c] = z[c] + beta * p[c]
+    if it > 0 and old != 0.0:
+        beta = rz / old
+    for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
+        if diag[c] != wp.uint8(0):
+            p[c] = z[c] + beta * p[c]
 
 
 @wp.kernel
 def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float],
-                        state: wp.array[int], q: wp.array[float], dots: wp.array2d[float]):
+                        state: wp.array[int], q: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, nx * ny * nz, blocks * wp.block_dim()):
@@ -83,18 +96,19 @@ def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, diag: wp.array[w
             v += pc * qc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
-        wp.atomic_add(dots, state[0], PQ, s[0])
+        dots[state[0], PQ, block] = s[0]
 
 
 @wp.kernel
 def update_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float], q: wp.array[float],
-                      state: wp.array[int], x: wp.array[float], r: wp.array[float], dots: wp.array2d[float]):
+                      state: wp.array[int], x: wp.array[float], r: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     it = state[0]
-    pq = dots[it, PQ]
+    pq = dot_total(dots, it, PQ)
+    rz = dot_total(dots, it, RZ)
     alpha = float(0.0)
     if pq != 0.0:
-        alpha = dots[it, RZ] / pq
+        alpha = rz / pq
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
         if diag[c] != wp.uint8(0):
@@ -104,19 +118,22 @@ def update_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array
             v += rc * rc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
-        wp.atomic_add(dots, it + 1, RR, s[0])
+        dots[it + 1, RR, block] = s[0]
 
 
 @wp.kernel
-def check_kernel(maxiter: int, dots: wp.array2d[float], tol_sq: wp.array[float], state: wp.array[int]):
+def check_kernel(maxiter: int, dots: wp.array3d[float], tol_sq: wp.array[float], state: wp.array[int]):
+    _block, lane = wp.tid()
     it = state[0] + 1
-    state[0] = it
-    state[1] = wp.where(it < maxiter and dots[it, RR] > tol_sq[0], 1, 0)
+    rr = dot_total(dots, it, RR)
+    if lane == 0:
+        state[0] = it
+        state[1] = wp.where(it < maxiter and rr > tol_sq[0], 1, 0)
 
 
 @wp.kernel
 def jacobi_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], r: wp.array[float], state: wp.array[int],
-                      z: wp.array[float], dots: wp.array2d[float]):
+                      z: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
@@ -129,7 +146,7 @@ def jacobi_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], r: wp.array
         z[c] = zc
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
-        wp.atomic_add(dots, state[0], RZ, s[0])
+        dots[state[0], RZ, block] = s[0]
 
 
 def init(r, p, q, dots):
@@ -140,15 +157,22 @@ def init(r, p, q, dots):
                     device=r.device)
 
 
+def _one_block(kernel, inputs, outputs, device):
+    wp.launch_tiled(kernel, dim=[1], inputs=inputs, outputs=outputs, block_dim=reduction_launch(1, device)[1],
+                    device=device)
+
+
 def start(tolerance: float, maxiter: int, dots, tol_sq, state):
     """tol_sq = (tolerance |b|)^2, iteration 0, condition |b|^2 > tol_sq (and maxiter > 0)."""
-    wp.launch(start_kernel, dim=1, inputs=[float(tolerance), int(maxiter), dots], outputs=[tol_sq, state],
-              device=state.device)
+    _one_block(start_kernel, [float(tolerance), int(maxiter), dots], [tol_sq, state], state.device)
 
 
 def direction(diag, z, state, dots, p):
     """p = z + beta p on active cells, beta = r.z / r.z of the previous iterate (0 at iteration 0)."""
-    wp.launch(direction_kernel, dim=p.shape[0], inputs=[diag, z, state, dots], outputs=[p], device=p.device)
+    n = int(p.shape[0])
+    blocks, bd = reduction_launch(n, p.device)
+    wp.launch_tiled(direction_kernel, dim=[blocks], inputs=[n, blocks, diag, z, state, dots], outputs=[p],
+                    block_dim=bd, device=p.device)
 
 
 def operator_dot(shape, diag, p, state, q, dots):
@@ -169,7 +193,7 @@ def update_dot(diag, p, q, state, x, r, dots):
 
 def check(maxiter: int, dots, tol_sq, state):
     """Next iteration; condition = iteration < maxiter and r.r > tol_sq."""
-    wp.launch(check_kernel, dim=1, inputs=[int(maxiter), dots, tol_sq], outputs=[state], device=state.device)
+    _one_block(check_kernel, [int(maxiter), dots, tol_sq], [state], state.device)
 
 
 def jacobi_dot(diag, r, state, z, dots):
@@ -183,7 +207,7 @@ def jacobi_dot(diag, r, state, z, dots):
 @wp.kernel
 def record_solve_kernel(
     state: wp.array[wp.int32],
-    dots: wp.array2d[float],
+    dots: wp.array3d[float],
     tol_sq: wp.array[float],
     tolerance: float,
     stats_count: wp.array[int],
@@ -192,9 +216,12 @@ def record_solve_kernel(
     stats_residual: wp.array[float],
     stats_converged: wp.array[int],
 ):
-    slot = wp.atomic_add(stats_count, 0, 1)
+    _block, lane = wp.tid()
     it = state[0]
-    r_norm_sq = dots[it, RR]  # r.r of the last iterate
+    r_norm_sq = dot_total(dots, it, RR)  # r.r of the last iterate
+    if lane != 0:
+        return
+    slot = wp.atomic_add(stats_count, 0, 1)
     converged = 1
     if r_norm_sq > tol_sq[0]:
         converged = 0
@@ -213,6 +240,5 @@ def record_solve(state, dots, tol_sq, tolerance, stats_count, stats_missed, stat
                  stats_converged):
     """Appends one CG solve (iterations state[0], relative residual |r| / |b| from its
     dot-product record, converged) to the device-side statistics."""
-    wp.launch(record_solve_kernel, dim=1, inputs=[state, dots, tol_sq, float(tolerance)],
-              outputs=[stats_count, stats_missed, stats_iterations, stats_residual, stats_converged],
-              device=stats_count.device)
+    _one_block(record_solve_kernel, [state, dots, tol_sq, float(tolerance)],
+               [stats_count, stats_missed, stats_iterations, stats_residual, stats_converged], stats_count.device)

@@ -141,13 +141,13 @@ def test_smooth_dot_sums_r_dot_z_into_its_slot(device):
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x = wp.array(x0, device=device)
-    dots = wp.zeros((3, 3), dtype=float, device=device)
+    dots = wp.zeros((3, 3, mgk.reduction_slots(device)), dtype=float, device=device)
     state = wp.array([2, 0], dtype=wp.int32, device=device)
     mgk.smooth_dot(shape, 0, diag, wp.array(rhs, device=device), x, state, pcg.RZ, dots)
     want = np_half_sweep(A, active, rhs, x0, 0, colours(shape))
     np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-5)
     d = dots.numpy()
-    assert d[2, pcg.RZ] == pytest.approx(float(rhs @ want), rel=1e-5)
+    assert d[2, pcg.RZ].sum() == pytest.approx(float(rhs @ want), rel=1e-5)
     d[2, pcg.RZ] = 0.0
     assert np.all(d == 0.0)
 
@@ -219,3 +219,24 @@ def test_fused_cg_follows_the_textbook_recurrence(device, preconditioner):
     (stats,) = solver.read_stats()
     assert stats["converged"] and abs(stats["iterations"] - it) <= 1
     np.testing.assert_allclose(solver.pressure.numpy().ravel(), x, rtol=0, atol=1e-4 * np.abs(x).max())
+
+
+@pytest.mark.parametrize("preconditioner", ["jacobi", "mg"])
+def test_projection_is_bitwise_repeatable(device, preconditioner):
+    """No float atomics in the solve: the same input gives the same bits (on CUDA as on the CPU)."""
+    rng = np.random.default_rng(17)
+    shape = (20, 18, 16)
+    ct = tank_with_obstacle(shape)
+    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
+             for a in range(3)]
+    config = SimpleNamespace(preconditioner=preconditioner, tolerance=1e-5, max_iterations=300)
+    solver = PressureSolver(Grid((0.0, 0.0, 0.0), 0.05, shape), config, device)
+    ct_wp = wp.array(ct, device=device)
+    results = []
+    for _ in range(2):
+        arrays = [wp.array(f, device=device) for f in faces]
+        solver.project(ct_wp, *arrays)
+        results.append([solver.pressure.numpy().copy()] + [a.numpy() for a in arrays])
+    for a, b in zip(*results):
+        np.testing.assert_array_equal(a, b)
+    assert all(s["converged"] for s in solver.read_stats())

@@ -20,8 +20,8 @@ class FusedCG:
     by the assembly). ``precondition(r, z, state, dots)`` writes z = M r and adds r.z to
     dots[state[0], RZ]. ``run()`` is a device-side loop (``wp.capture_while``, graph-capturable)
     when ``device_loop``, else a host loop that reads the condition after every iteration.
-    Afterwards ``state[0]`` is the iteration count, ``dots[state[0], RR]`` the final r.r and
-    ``tol_sq[0]`` the squared absolute tolerance.
+    Afterwards ``state[0]`` is the iteration count, ``dots[state[0], RR]`` holds the final r.r
+    (``pcg.dot_total``) and ``tol_sq[0]`` the squared absolute tolerance.
     """
 
     def __init__(self, shape, diag, r, x, precondition, tolerance: float, maxiter: int, device_loop: bool):
@@ -36,7 +36,7 @@ class FusedCG:
         self.z = wp.zeros(n, dtype=float, device=d)
         self.p = wp.zeros(n, dtype=float, device=d)
         self.q = wp.zeros(n, dtype=float, device=d)
-        self.dots = wp.zeros((self.maxiter + 1, 3), dtype=float, device=d)
+        self.dots = wp.zeros((self.maxiter + 1, 3, pcg.reduction_slots(d)), dtype=float, device=d)
         self.tol_sq = wp.zeros(1, dtype=float, device=d)
         self.state = wp.zeros(2, dtype=wp.int32, device=d)
         self.condition = self.state[1:2]
