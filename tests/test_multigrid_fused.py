@@ -171,7 +171,8 @@ def test_block_vcycle_matches_the_launched_levels(device):
         mg.vcycle(r, z)
         out[block] = (z.numpy(), mg.first_block_level, len(mg.levels))
     assert out[True][1] == 1 and out[False][1] == out[False][2]  # 11x9x6 and below fit one block
-    np.testing.assert_allclose(out[True][0], out[False][0], rtol=1e-6, atol=1e-7)
+    # the same per-cell functions; on CUDA the two modules may contract multiply-adds differently
+    np.testing.assert_allclose(out[True][0], out[False][0], rtol=1e-5, atol=1e-6 * np.abs(out[False][0]).max())
     assert np.all(out[True][0][~active] == 0.0)
 
 
