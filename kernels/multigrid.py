@@ -9,8 +9,8 @@ trilinear prolongation P and restriction R = P^T / 2 (the full-weighting stencil
 Gauss-Seidel smoothing (red: (i + j + k) even). Vectors are flat per level,
 ``(i * ny + j) * nz + k``, with the byte ``diag`` of ``pressure.py`` marking the active cells.
 
-Invariant: every vector the V-cycle reads is 0 at inactive cells. ``smooth_first`` writes every
-cell (0 at inactive ones); the other kernels then write active cells only, so a dam break that is
+Invariant: every vector the V-cycle reads is 0 at inactive cells. ``smooth_first`` can write
+every cell (0 at inactive ones); the other kernels write active cells only, so a dam break that is
 mostly air costs one byte load per air cell. The invariant also lets the stencils sum neighbours
 without reading their ``diag`` (``zeroed_neighbour_sum``): an inactive neighbour holds exactly 0.
 
@@ -144,19 +144,23 @@ def first_value(diag: Any, rhs: Any, c: int, i: int, j: int, k: int, nx: int, ny
 
 
 @wp.kernel
-def smooth_first_kernel(nx: int, ny: int, nz: int, diag: wp.array[wp.uint8], rhs: wp.array[float],
-                        x: wp.array[float]):
+def smooth_first_kernel(nx: int, ny: int, nz: int, write_inactive: int, diag: wp.array[wp.uint8],
+                        rhs: wp.array[float], x: wp.array[float]):
     i, j, k = wp.tid()
     c = flat_index(i, j, k, ny, nz)
+    if write_inactive == 0 and diag[c] == wp.uint8(0):
+        return
     x[c] = first_value(diag, rhs, c, i, j, k, nx, ny, nz)
 
 
-def smooth_first(shape, diag, rhs, x):
+def smooth_first(shape, diag, rhs, x, write_inactive: bool = True):
     """The first red-black Gauss-Seidel sweep (red, then black) from x = 0, in one launch.
 
-    Writes every cell (0 at inactive cells), so x may hold anything before."""
+    With ``write_inactive`` every cell is written (0 at inactive cells), so x may hold anything
+    before; without, only active cells are, for an x that is already 0 at the inactive ones."""
     nx, ny, nz = shape
-    wp.launch(smooth_first_kernel, dim=shape, inputs=[nx, ny, nz, diag, rhs], outputs=[x], device=x.device)
+    wp.launch(smooth_first_kernel, dim=shape, inputs=[nx, ny, nz, int(write_inactive), diag, rhs], outputs=[x],
+              device=x.device)
 
 
 @wp.func

@@ -241,3 +241,24 @@ def test_projection_is_bitwise_repeatable(device, preconditioner):
     for a, b in zip(*results):
         np.testing.assert_array_equal(a, b)
     assert all(s["converged"] for s in solver.read_stats())
+
+
+@pytest.mark.parametrize("block_levels", [True, False])
+def test_a_solve_does_not_depend_on_the_previous_cell_types(device, block_levels):
+    """The CG's V-cycle writes active cells only, relying on zeros left at the inactive ones: a
+    solve after one on other cell types must match a fresh solver's, bit for bit."""
+    rng = np.random.default_rng(18)
+    shape = (18, 16, 14)
+    first = tank_with_obstacle(shape)
+    first[:, : shape[1] - 3, :] = FLUID  # fuller: cells active now, inactive in the second solve
+    second = tank_with_obstacle(shape)
+    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
+             for a in range(3)]
+    config = SimpleNamespace(preconditioner="mg", tolerance=1e-5, max_iterations=300)
+    grid = Grid((0.0, 0.0, 0.0), 0.05, shape)
+    reused = PressureSolver(grid, config, device, block_levels=block_levels)
+    reused.project(wp.array(first, device=device), *[wp.array(f, device=device) for f in faces])
+    fresh = PressureSolver(grid, config, device, block_levels=block_levels)
+    for solver in (reused, fresh):
+        solver.project(wp.array(second, device=device), *[wp.array(f, device=device) for f in faces])
+    np.testing.assert_array_equal(reused.pressure.numpy(), fresh.pressure.numpy())

@@ -17,8 +17,8 @@ class FusedCG:
     """One preconditioned CG solve of A x = b on a dense ``shape`` grid with active-cell ``diag``.
 
     ``r`` holds b on entry and the residual on exit; ``x`` must be 0 on entry (the pressure, reset
-    by the assembly). ``precondition(r, z, state, dots)`` writes z = M r and adds r.z to
-    dots[state[0], RZ]. ``run()`` is a device-side loop (``wp.capture_while``, graph-capturable)
+    by the assembly). ``precondition(r, z, state, dots)`` writes z = M r (z is 0 on entry to a
+    solve) and records r.z in dots[state[0], RZ]. ``run()`` is a device-side loop (``wp.capture_while``, graph-capturable)
     when ``device_loop``, else a host loop that reads the condition after every iteration.
     Afterwards ``state[0]`` is the iteration count, ``dots[state[0], RR]`` holds the final r.r
     (``pcg.dot_total``) and ``tol_sq[0]`` the squared absolute tolerance.
@@ -43,6 +43,7 @@ class FusedCG:
 
     def run(self) -> None:
         self.dots.zero_()
+        self.z.zero_()  # 0 at the cells inactive in this solve, as the preconditioners may rely on
         pcg.init(self.r, self.p, self.q, self.dots)
         pcg.start(self.tolerance, self.maxiter, self.dots, self.tol_sq, self.state)
         self.precondition(self.r, self.z, self.state, self.dots)

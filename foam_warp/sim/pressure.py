@@ -115,17 +115,24 @@ class MultigridPreconditioner:
         return [lv.shape for lv in self.levels]
 
     def rebuild(self):
-        """Coarse cell types and diagonals from level 0's (which the caller has just written)."""
+        """Coarse cell types and diagonals from level 0's (which the caller has just written), and
+        the coarse corrections zeroed, which ``vcycle(..., zeroed=True)`` relies on."""
         for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
             mgk.coarsen_cell_type(fine.shape, fine.level_type, coarse.shape, coarse.level_type)
             pk.level_diag(coarse.shape, coarse.level_type, coarse.level_diag)
+            coarse.level_x.zero_()
 
-    def vcycle(self, r, z, state=None, dots=None):
-        """z = M r: one V-cycle from a zero guess on every level (z may hold anything before), and
-        dots[state[0], RZ] += r . z (into a scratch record when ``state`` and ``dots`` are None).
-        r must be 0 at inactive cells; z is written everywhere (0 at inactive cells)."""
+    def vcycle(self, r, z, state=None, dots=None, zeroed: bool = False):
+        """z = M r: one V-cycle from a zero guess on every level, and r . z recorded in
+        dots[state[0], RZ] (into a scratch record when ``state`` and ``dots`` are None).
+
+        r must be 0 at inactive cells. Without ``zeroed``, z may hold anything before and is
+        written everywhere (0 at inactive cells). With it, z and the coarse corrections must
+        already be 0 at the inactive cells (z since the cell types last changed, the coarse levels
+        since ``rebuild``), and only active cells are written: the CG's case."""
         if state is None:
             state, dots = self._state, self._dots
+        write_inactive = not zeroed
         levels = self.levels
         rhs = [r] + [lv.level_rhs for lv in levels[1:]]
         x = [z] + [lv.level_x for lv in levels[1:]]
@@ -137,7 +144,7 @@ class MultigridPreconditioner:
         launched = min(self.first_block_level, last)
         for l in range(launched):
             lv, nxt = levels[l], levels[l + 1]
-            mgk.smooth_first(lv.shape, lv.level_diag, rhs[l], x[l])
+            mgk.smooth_first(lv.shape, lv.level_diag, rhs[l], x[l], write_inactive)
             for color in down:
                 mgk.smooth(lv.shape, color, lv.level_diag, rhs[l], x[l])
             mgk.residual_restrict(lv.shape, lv.level_diag, rhs[l], x[l], nxt.shape, nxt.level_diag, rhs[l + 1])
@@ -147,7 +154,7 @@ class MultigridPreconditioner:
                                   self.coarse_sweeps, diag_pool, rhs_pool, x_pool)
         else:
             coarsest = levels[last]
-            mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last])
+            mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last], write_inactive)
             half = [0, 1] * (self.coarse_sweeps - 1) + [1, 0] * self.coarse_sweeps
             self._smooth_sequence(coarsest, rhs[last], x[last], half, last == 0, state, dots)
         for l in range(launched - 1, -1, -1):
@@ -210,7 +217,7 @@ class PressureSolver:
                 coarse_sweeps=MG_COARSE_SWEEPS if coarse_sweeps is None else coarse_sweeps,
                 coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size,
                 block_levels=block_levels)
-            precondition = self.multigrid.vcycle
+            precondition = self._vcycle
         else:
             self.multigrid = None
             precondition = self._jacobi
@@ -223,6 +230,9 @@ class PressureSolver:
                            self.max_iterations, self.device_loop)
         self._graph = None
         self._graph_key = None
+
+    def _vcycle(self, r, z, state, dots):
+        self.multigrid.vcycle(r, z, state, dots, zeroed=True)
 
     def _jacobi(self, r, z, state, dots):
         pcg.jacobi_dot(self.level_diag, r, state, z, dots)
