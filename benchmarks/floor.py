@@ -9,7 +9,9 @@ a floor time and the ratio measured / floor (1 would be a stage running at copy 
 Every model is a lower bound: each array the stage must read is read once and each array it must
 write is written once, with no re-reads of neighbours (stencils and trilinear gathers are assumed
 to hit in cache) and no intermediate arrays that a fused implementation could keep on chip. Grid
-stages count the dense grid as laid out (DESIGN.md: MAC grid over the whole domain). Stages bound
+stages count the dense grid as laid out (DESIGN.md: MAC grid over the whole domain), except the
+pressure iterations, which count the active cells plus one diagonal byte per cell and scan (the
+solver writes nothing else). Stages bound
 by compute (the denoiser network), by atomics rather than bytes, or by the host (USD writing,
 whole frames) get no floor, and say why.
 
@@ -88,27 +90,37 @@ def g2p_advect_bytes(r: dict) -> tuple[int, str]:
     return 64 * r["particles"] + 12 * faces_of(r["res"]), "64 B/particle (x, v, d, x) + 12 B/face (new, old, new)"
 
 
-# Pressure: a preconditioned CG iteration over the dense grid, float32 vectors, uint8 diagonal.
-# Jacobi: A p (read p, diag; write q: 9 B), p.q (8), x += a p (12), r -= a q (12), z = D^-1 r (9),
-# r.z (8), p = z + b p (12): 70 B a cell. Multigrid: the same CG without the Jacobi step (61 B)
-# plus one V-cycle: per level 2 + 2 red-black Gauss-Seidel sweeps (read x, rhs, diag, write x:
-# 13 B each), the residual (13), restriction (4.5) and prolongation with correction (8.5): 78 B a
-# cell of that level, and the levels sum to 8/7 of the finest: 89 B. Every projection also pays
-# the face copies of the benchmark (8 B a face), the divergence (reads the faces, writes rhs and
-# p = 0: 4 B a face + 8 B a cell, plus 6 B a cell of cell types and diagonal) and the gradient
-# subtraction (reads and writes the faces, reads p and the cell types: 8 B a face + 8 B a cell).
+# Pressure: a preconditioned CG iteration, float32 vectors, uint8 diagonal. What an iteration must
+# move is counted on the active (FLUID) cells, which is all the solver writes: Jacobi: A p (read p,
+# diag; write q: 9 B), p.q (8), x += a p (12), r -= a q (12), z = D^-1 r (9), r.z (8), p = z + b p
+# (12): 70 B an active cell. Multigrid: the same CG without the Jacobi step (61 B) plus one V-cycle:
+# per level 2 + 2 red-black Gauss-Seidel sweeps (read x, rhs, diag, write x: 13 B each), the
+# residual (13), restriction (4.5) and prolongation with correction (8.5): 78 B a cell of that
+# level, and the levels sum to 8/7 of the finest: 89 B. The kernels that launch over the whole
+# grid read each cell's diagonal byte to skip the inactive ones: 1 B a cell for each of them on
+# the finest level (Jacobi: 4 a CG iteration; multigrid: 3 CG kernels and 8 V-cycle kernels).
+# Every projection also pays the face copies of the benchmark (8 B a face), the divergence (reads
+# the faces, writes rhs and p = 0: 4 B a face + 8 B a cell, plus 6 B a cell of cell types and
+# diagonal) and the gradient subtraction (reads and writes the faces, reads p and the cell types:
+# 8 B a face + 8 B a cell).
 CG_JACOBI_BYTES_PER_CELL = 70
 CG_MG_BYTES_PER_CELL = 61 + 89
+DIAG_SCANS = {"jacobi": 4, "mg": 11}
 
 
 def pressure_bytes(r: dict) -> tuple[int, str]:
-    """Iterations x bytes of one PCG iteration over the dense grid, plus assembly and gradient."""
+    """Iterations x (bytes of one PCG iteration on the active cells + the diagonal scans of the
+    whole grid), plus assembly and gradient."""
     cells = int(r.get("cells") or _cells_of(r["res"]))
-    per_cell = CG_MG_BYTES_PER_CELL if r.get("preconditioner") == "mg" else CG_JACOBI_BYTES_PER_CELL
+    active = int(r.get("fluid_cells") or cells)
+    mg = r.get("preconditioner") == "mg"
+    per_cell = CG_MG_BYTES_PER_CELL if mg else CG_JACOBI_BYTES_PER_CELL
+    scans = DIAG_SCANS["mg" if mg else "jacobi"]
     faces = faces_of(r["res"])
     iters = int(r["iterations"])
     setup = 20 * faces + 22 * cells
-    return iters * per_cell * cells + setup, f"{iters} it x {per_cell} B/cell + 20 B/face + 22 B/cell"
+    return (iters * (per_cell * active + scans * cells) + setup,
+            f"{iters} it x ({per_cell} B/active cell + {scans} B/cell) + 20 B/face + 22 B/cell")
 
 
 def splat_bytes(r: dict) -> tuple[int, str]:
