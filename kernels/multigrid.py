@@ -35,6 +35,7 @@ import warp as wp
 
 from .common import AIR, FLUID, SOLID
 from .pressure import flat_index
+from .reduce import reduction_launch
 
 # Unrolling the 4 x 4 x 4 restriction and 6 x 8 prolongation loops costs 150 to 250 registers a
 # thread and with them the occupancy these memory-bound kernels need; so no loop unrolls.
@@ -419,29 +420,6 @@ def smooth_dot_kernel(
     s = wp.tile_sum(wp.tile(v))
     if lane == 0:
         dots[state[0], column, block] = s[0]
-
-
-# Most blocks of a reducing kernel: each writes its partial sum into its own slot of the dot-product
-# record (``pcg.py``), which the readers sum in a fixed order.
-REDUCTION_BLOCKS = 1024
-
-
-def reduction_slots(device) -> int:
-    """Most blocks of a reducing kernel on ``device`` (the length of a dot product's record of
-    partial sums): 8 per SM up to ``REDUCTION_BLOCKS`` on CUDA, 1 on the CPU."""
-    device = wp.get_device(device)
-    return min(8 * device.sm_count, REDUCTION_BLOCKS) if device.is_cuda else 1
-
-
-def reduction_launch(n: int, device) -> tuple[int, int]:
-    """(blocks, threads per block) of a reducing kernel over n items, each thread looping over
-    every (blocks * threads)-th item: 256 threads on CUDA, one block of one thread on the CPU (a
-    serial sum)."""
-    device = wp.get_device(device)
-    if not device.is_cuda:
-        return 1, 1
-    bd = 256
-    return max(1, min((n + bd - 1) // bd, reduction_slots(device))), bd
 
 
 def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):

@@ -21,7 +21,8 @@ operator sums neighbours without reading their ``diag``.
 """
 import warp as wp
 
-from .multigrid import REDUCTION_BLOCKS, reduction_launch, reduction_slots, zeroed_neighbour_sum
+from .multigrid import zeroed_neighbour_sum
+from .reduce import REDUCTION_BLOCKS, reduction_launch, reduction_slots
 
 RZ = 0
 PQ = 1

@@ -141,7 +141,7 @@ def test_smooth_dot_sums_r_dot_z_into_its_slot(device):
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x = wp.array(x0, device=device)
-    dots = wp.zeros((3, 3, mgk.reduction_slots(device)), dtype=float, device=device)
+    dots = wp.zeros((3, 3, pcg.reduction_slots(device)), dtype=float, device=device)
     state = wp.array([2, 0], dtype=wp.int32, device=device)
     mgk.smooth_dot(shape, 0, diag, wp.array(rhs, device=device), x, state, pcg.RZ, dots)
     want = np_half_sweep(A, active, rhs, x0, 0, colours(shape))

@@ -17,9 +17,10 @@ class FusedCG:
     """One preconditioned CG solve of A x = b on a dense ``shape`` grid with active-cell ``diag``.
 
     ``r`` holds b on entry and the residual on exit; ``x`` must be 0 on entry (the pressure, reset
-    by the assembly). ``precondition(r, z, state, dots)`` writes z = M r (z is 0 on entry to a
-    solve) and records r.z in dots[state[0], RZ]. ``run()`` is a device-side loop (``wp.capture_while``, graph-capturable)
-    when ``device_loop``, else a host loop that reads the condition after every iteration.
+    by the assembly). ``precondition(r, z, state, dots)`` writes z = M r (z is 0 on entry
+    to a solve) and records r.z in dots[state[0], RZ]. ``run()`` is a device-side loop
+    (``wp.capture_while``, graph-capturable) when ``device_loop``, else a host loop that reads the
+    condition after every iteration.
     Afterwards ``state[0]`` is the iteration count, ``dots[state[0], RR]`` holds the final r.r
     (``pcg.dot_total``) and ``tol_sq[0]`` the squared absolute tolerance.
     """

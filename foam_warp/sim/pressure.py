@@ -107,7 +107,7 @@ class MultigridPreconditioner:
             self.levels.append(MultigridLevel(shapes[l], *arrays))
         self._block_meta = wp.array(np.asarray(meta, np.int32).reshape(-1, 4), dtype=int, device=self.device)
         # where a lone V-cycle (no CG around it) adds its r.z
-        self._dots = wp.zeros((1, 3, mgk.reduction_slots(self.device)), dtype=float, device=self.device)
+        self._dots = wp.zeros((1, 3, pcg.reduction_slots(self.device)), dtype=float, device=self.device)
         self._state = wp.zeros(2, dtype=wp.int32, device=self.device)
 
     @property
