@@ -117,10 +117,11 @@ class MultigridPreconditioner:
     def rebuild(self):
         """Coarse cell types and diagonals from level 0's (which the caller has just written), and
         the coarse corrections zeroed, which ``vcycle(..., zeroed=True)`` relies on."""
-        for fine, coarse in zip(self.levels[:-1], self.levels[1:]):
+        for l, (fine, coarse) in enumerate(zip(self.levels[:-1], self.levels[1:]), start=1):
             mgk.coarsen_cell_type(fine.shape, fine.level_type, coarse.shape, coarse.level_type)
             pk.level_diag(coarse.shape, coarse.level_type, coarse.level_diag)
-            coarse.level_x.zero_()
+            if l < self.first_block_level:  # the block V-cycle writes all of its levels' cells
+                coarse.level_x.zero_()
 
     def vcycle(self, r, z, state=None, dots=None, zeroed: bool = False):
         """z = M r: one V-cycle from a zero guess on every level, and r . z recorded in
