@@ -12,7 +12,7 @@ The right-hand side is b_c = -(sum of outgoing face velocities of c), and the up
 u_f -= p_right - p_left on every face between two non-solid cells with at least one FLUID
 side makes the FLUID cells divergence free.
 
-Vectors are flat (index ``(i * ny + j) * nz + k``) so that ``warp.optim.linear`` can use them.
+Vectors are flat (index ``(i * ny + j) * nz + k``), as the CG of ``pcg.py`` and the multigrid use them.
 Each cell carries one byte ``diag``: the number of in-domain non-solid neighbours of an
 *active* cell, 0 for inactive cells (AIR, SOLID, and FLUID cells walled in on all six sides,
 whose row and column of A are empty). A acts on the active cells only, as an SPD matrix

@@ -76,7 +76,7 @@ class TransferState:
     """Scratch of the particle-grid transfers, one set per face component (u, v, w).
 
     - ``face_*_old``: the P2G velocities, before forces and pressure, m/s (the FLIP update subtracts them)
-    - ``face_*_weight``: summed trilinear P2G weights (dimensionless)
+    - ``face_*_weight``: summed trilinear P2G weights of the scatter (the CPU's P2G; dimensionless)
     - ``face_*_tmp``, ``face_*_valid_a``, ``face_*_valid_b``: extrapolation ping-pong buffers
       (velocity m/s; int32 masks, 1 where a face holds a velocity)
     - ``particle_dv_sum``: (capacity,) vec3, the velocity change summed over a step's substeps, m/s
