@@ -262,3 +262,19 @@ def test_a_solve_does_not_depend_on_the_previous_cell_types(device, block_levels
     for solver in (reused, fresh):
         solver.project(wp.array(second, device=device), *[wp.array(f, device=device) for f in faces])
     np.testing.assert_array_equal(reused.pressure.numpy(), fresh.pressure.numpy())
+
+
+def test_launch_counts_of_a_vcycle_and_a_cg_iteration(monkeypatch):
+    """The fused structure: 8 launches per launched level (2 sweeps each way) plus one for the
+    block-resident levels, and 4 launches plus the V-cycle per CG iteration (launches stubbed, CPU)."""
+    config = SimpleNamespace(preconditioner="mg", tolerance=1e-5, max_iterations=10)
+    solver = PressureSolver(Grid((0.0, 0.0, 0.0), 1.0 / 64, (64, 64, 64)), config, "cpu")
+    assert solver.multigrid.level_shapes[-1] == (4, 4, 4) and solver.multigrid.first_block_level == 2
+    kernels = []
+    monkeypatch.setattr(wp, "launch", lambda kernel, *a, **k: kernels.append(kernel.key))
+    monkeypatch.setattr(wp, "launch_tiled", lambda kernel, *a, **k: kernels.append(kernel.key))
+    solver.multigrid.vcycle(solver._rhs, solver._cg.z)
+    assert len(kernels) == 2 * 8 + 1 and kernels.count("block_vcycle_kernel") == 1
+    kernels.clear()
+    solver._cg.iteration()
+    assert len(kernels) == 4 + 17
