@@ -12,6 +12,7 @@ import warp as wp
 from .multigrid import (colour_cell, first_value, prolong_smooth_value, restricted_residual,
                         smooth_value)
 from .pressure import flat_index
+from .reduce import cooperative
 
 # Cells the block holds in shared memory (x and rhs, 4 B each: 64 KiB in all), threads per block.
 BLOCK_CELLS = 8192
@@ -153,6 +154,6 @@ def block_vcycle_kernel(
 
 def block_vcycle(levels: int, meta, sweeps: int, coarse_sweeps: int, diag, rhs, x):
     """The V-cycle of the ``levels`` pooled levels described by ``meta`` (see the kernel), one block."""
-    bd = BLOCK_DIM if x.device.is_cuda else 1
+    bd = BLOCK_DIM if cooperative(x.device) else 1
     wp.launch_tiled(block_vcycle_kernel, dim=[1], inputs=[int(levels), meta, int(sweeps), int(coarse_sweeps), diag],
                     outputs=[rhs, x], block_dim=bd, device=x.device)

@@ -278,3 +278,47 @@ def test_launch_counts_of_a_vcycle_and_a_cg_iteration(monkeypatch):
     kernels.clear()
     solver._cg.iteration()
     assert len(kernels) == 4 + 17
+
+
+COOPERATIVE_SCRIPT = """
+import sys
+import numpy as np
+import warp as wp
+from types import SimpleNamespace
+wp.config.quiet = True
+wp.config.enable_cpu_blocks = sys.argv[1] == "1"
+from foam_warp.sim.grid import Grid
+from foam_warp.sim.pressure import PressureSolver
+from tests.test_pressure import tank_with_obstacle
+shape = (30, 26, 22)
+rng = np.random.default_rng(3)
+faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
+         for a in range(3)]
+for pc in ("mg", "jacobi"):
+    s = PressureSolver(Grid((0, 0, 0), 0.05, shape), SimpleNamespace(preconditioner=pc, tolerance=1e-5,
+                       max_iterations=300), "cpu")
+    s.project(wp.array(tank_with_obstacle(shape), device="cpu"), *[wp.array(f, device="cpu") for f in faces])
+    np.save(sys.argv[2] + pc + ".npy", s.pressure.numpy())
+    print(pc, s.read_stats()[-1]["iterations"])
+"""
+
+
+def test_cooperative_blocks_give_the_serial_answer(tmp_path):
+    """The CUDA launch shapes (multi-lane reductions, the 512-thread block V-cycle with its
+    barriers) run on the CPU's cooperative blocks and agree with the serial CPU path."""
+    import os
+    import subprocess
+    import sys
+
+    out = {}
+    for coop in ("0", "1"):
+        prefix = str(tmp_path / f"p{coop}_")
+        run = subprocess.run([sys.executable, "-c", COOPERATIVE_SCRIPT, coop, prefix], capture_output=True, text=True,
+                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), timeout=600)
+        assert run.returncode == 0, run.stderr
+        counts = [line for line in run.stdout.splitlines() if line.startswith(("mg ", "jacobi "))]
+        out[coop] = (counts, {pc: np.load(prefix + pc + ".npy") for pc in ("mg", "jacobi")})
+    assert len(out["0"][0]) == 2 and out["0"][0] == out["1"][0]  # same iteration counts
+    for pc in ("mg", "jacobi"):
+        a, b = out["0"][1][pc], out["1"][1][pc]
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-5 * np.abs(a).max())
