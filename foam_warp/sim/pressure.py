@@ -2,9 +2,9 @@
 
 ``PressureSolver.project`` makes the FLUID cells' face velocities divergence free: it solves
 A p = -div u (``foam_warp.kernels.pressure``: free surface p = 0 in AIR cells, Neumann at SOLID
-faces and domain walls) with a fused preconditioned CG (``cg.FusedCG``), preconditioned by Jacobi (the inverse
-diagonal) or by one geometric multigrid V-cycle (``MultigridPreconditioner``, after McAdams,
-Sifakis & Teran 2010), and subtracts the pressure gradient. Pressure is in units of
+faces and domain walls) with a fused preconditioned CG (``cg.FusedCG``), preconditioned by
+Jacobi (the inverse diagonal) or by one geometric multigrid V-cycle (``MultigridPreconditioner``,
+after McAdams, Sifakis & Teran 2010), and subtracts the pressure gradient. Pressure is in units of
 velocity * dx (dt / rho and dx folded in). Everything is allocated at construction; on CUDA a
 projection is one graph: captured into the caller's graph when one is being captured, else into
 a graph of its own, kept for the last set of input arrays. Iterations, relative residual and
@@ -69,6 +69,10 @@ class MultigridPreconditioner:
 
     A level costs 4 * smooth_sweeps launches (``kernels/multigrid.py``): the first sweep in one
     launch, residual and restriction in one, prolongation with the first up half-sweep in one.
+    With ``block_levels`` the coarse levels that fit ``mg_block.BLOCK_CELLS`` cells together
+    (never level 0) run as one launch of one thread block (``kernels/mg_block.py``); their arrays
+    are views into pooled arrays that kernel takes. ``first_block_level`` is the first of them
+    (the level count when none is).
     """
 
     def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
