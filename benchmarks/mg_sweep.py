@@ -5,10 +5,12 @@
 
 For every (smooth sweeps, coarse sweeps, coarsest size) in ``CONFIGS`` and every grid size, times
 one projection of the res^3 dam break (``pressure_cases.bench_pressure``, preconditioner mg) and
-records its CG iterations. On CUDA it then breaks one solve of the default configuration at the
-first size down by kernel (``wp.timing_begin``): the solve runs eagerly for that, one launch at a
-time with the residual checked on the host, so the sum is above the graph-launched time and
-shows where the time goes rather than what it totals.
+records its CG iterations (``--configs default``: only the default, once with the coarse levels
+in one block and once launched level by level). On CUDA it then breaks one solve of the default
+configuration at the first size down by kernel, memset and copy (``timing.kernel_breakdown``,
+printed and written): the solve runs eagerly for that, one launch at a time with the condition
+read on the host, so the sum is above the graph-launched time and shows where the time goes and
+how many launches there are rather than what it totals.
 """
 from __future__ import annotations
 
