@@ -96,9 +96,10 @@ def g2p_advect_bytes(r: dict) -> tuple[int, str]:
 # (12): 70 B an active cell. Multigrid: the same CG without the Jacobi step (61 B) plus one V-cycle:
 # per level 2 + 2 red-black Gauss-Seidel sweeps (read x, rhs, diag, write x: 13 B each), the
 # residual (13), restriction (4.5) and prolongation with correction (8.5): 78 B a cell of that
-# level, and the levels sum to 8/7 of the finest: 89 B. The kernels that launch over the whole
-# grid read each cell's diagonal byte to skip the inactive ones: 1 B a cell for each of them on
-# the finest level (Jacobi: 4 a CG iteration; multigrid: 3 CG kernels and 8 V-cycle kernels).
+# level, and the levels sum to 8/7 of the finest: 89 B. The kernels that sweep the grid read the
+# diagonal byte of every cell in a row that holds an active cell, to skip the inactive ones: at
+# least 1 B an active cell for each of them on the finest level (Jacobi: 4 a CG iteration;
+# multigrid: 3 CG kernels and 8 V-cycle kernels).
 # Every projection also pays the face copies of the benchmark (8 B a face), the divergence (reads
 # the faces, writes rhs and p = 0: 4 B a face + 8 B a cell, plus 6 B a cell of cell types and
 # diagonal) and the gradient subtraction (reads and writes the faces, reads p and the cell types:
@@ -109,18 +110,17 @@ DIAG_SCANS = {"jacobi": 4, "mg": 11}
 
 
 def pressure_bytes(r: dict) -> tuple[int, str]:
-    """Iterations x (bytes of one PCG iteration on the active cells + the diagonal scans of the
-    whole grid), plus assembly and gradient."""
+    """Iterations x bytes of one PCG iteration on the active cells (diagonal scans included), plus
+    assembly and gradient over the whole grid."""
     cells = int(r.get("cells") or _cells_of(r["res"]))
     active = int(r.get("fluid_cells") or cells)
     mg = r.get("preconditioner") == "mg"
-    per_cell = CG_MG_BYTES_PER_CELL if mg else CG_JACOBI_BYTES_PER_CELL
-    scans = DIAG_SCANS["mg" if mg else "jacobi"]
+    per_cell = (CG_MG_BYTES_PER_CELL if mg else CG_JACOBI_BYTES_PER_CELL) + DIAG_SCANS["mg" if mg else "jacobi"]
     faces = faces_of(r["res"])
     iters = int(r["iterations"])
     setup = 20 * faces + 22 * cells
-    return (iters * (per_cell * active + scans * cells) + setup,
-            f"{iters} it x ({per_cell} B/active cell + {scans} B/cell) + 20 B/face + 22 B/cell")
+    return (iters * per_cell * active + setup,
+            f"{iters} it x {per_cell} B/active cell + 20 B/face + 22 B/cell")
 
 
 def splat_bytes(r: dict) -> tuple[int, str]:

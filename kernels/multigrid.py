@@ -145,23 +145,27 @@ def first_value(diag: Any, rhs: Any, c: int, i: int, j: int, k: int, nx: int, ny
 
 
 @wp.kernel
-def smooth_first_kernel(nx: int, ny: int, nz: int, write_inactive: int, diag: wp.array[wp.uint8],
-                        rhs: wp.array[float], x: wp.array[float]):
+def smooth_first_kernel(nx: int, ny: int, nz: int, write_inactive: int, rows: wp.array[wp.uint8],
+                        diag: wp.array[wp.uint8], rhs: wp.array[float], x: wp.array[float]):
     i, j, k = wp.tid()
     c = flat_index(i, j, k, ny, nz)
-    if write_inactive == 0 and diag[c] == wp.uint8(0):
-        return
+    if write_inactive == 0:
+        if rows[i * ny + j] == wp.uint8(0):
+            return
+        if diag[c] == wp.uint8(0):
+            return
     x[c] = first_value(diag, rhs, c, i, j, k, nx, ny, nz)
 
 
-def smooth_first(shape, diag, rhs, x, write_inactive: bool = True):
+def smooth_first(shape, rows, diag, rhs, x, write_inactive: bool = True):
     """The first red-black Gauss-Seidel sweep (red, then black) from x = 0, in one launch.
 
     With ``write_inactive`` every cell is written (0 at inactive cells), so x may hold anything
-    before; without, only active cells are, for an x that is already 0 at the inactive ones."""
+    before; without, only active cells are (rows without one skipped, ``pressure.active_rows``),
+    for an x that is already 0 at the inactive ones."""
     nx, ny, nz = shape
-    wp.launch(smooth_first_kernel, dim=shape, inputs=[nx, ny, nz, int(write_inactive), diag, rhs], outputs=[x],
-              device=x.device)
+    wp.launch(smooth_first_kernel, dim=shape, inputs=[nx, ny, nz, int(write_inactive), rows, diag, rhs],
+              outputs=[x], device=x.device)
 
 
 @wp.func
@@ -182,13 +186,14 @@ def smooth_kernel(
     ny: int,
     nz: int,
     color: int,
+    rows: wp.array[wp.uint8],
     diag: wp.array[wp.uint8],
     rhs: wp.array[float],
     x: wp.array[float],
 ):
     i, j, kk = wp.tid()
     k = colour_cell(i, j, kk, color)
-    if k >= nz:
+    if k >= nz or rows[i * ny + j] == wp.uint8(0):
         return
     c = flat_index(i, j, k, ny, nz)
     d = int(diag[c])
@@ -197,10 +202,11 @@ def smooth_kernel(
     x[c] = smooth_value(d, rhs, x, c, i, j, k, nx, ny, nz)
 
 
-def smooth(shape, color: int, diag, rhs, x):
-    """One Gauss-Seidel half-sweep on the active cells with (i + j + k) % 2 == color."""
+def smooth(shape, color: int, rows, diag, rhs, x):
+    """One Gauss-Seidel half-sweep on the active cells with (i + j + k) % 2 == color (``rows``:
+    ``pressure.active_rows``)."""
     nx, ny, nz = shape
-    wp.launch(smooth_kernel, dim=(nx, ny, (nz + 1) // 2), inputs=[nx, ny, nz, int(color), diag, rhs],
+    wp.launch(smooth_kernel, dim=(nx, ny, (nz + 1) // 2), inputs=[nx, ny, nz, int(color), rows, diag, rhs],
               outputs=[x], device=x.device)
 
 
@@ -358,13 +364,14 @@ def prolong_smooth_kernel(
     nx: int,
     ny: int,
     nz: int,
+    rows: wp.array[wp.uint8],
     diag: wp.array[wp.uint8],
     rhs: wp.array[float],
     x: wp.array[float],
 ):
     i, j, kk = wp.tid()
     k = colour_cell(i, j, kk, 1)
-    if k >= nz:
+    if k >= nz or rows[i * ny + j] == wp.uint8(0):
         return
     c = flat_index(i, j, k, ny, nz)
     d = int(diag[c])
@@ -373,7 +380,7 @@ def prolong_smooth_kernel(
     x[c] = prolong_smooth_value(coarse_x, 0, cnx, cny, cnz, d, diag, rhs, x, c, i, j, k, nx, ny, nz)
 
 
-def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, fine_rhs, fine_x):
+def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_rows, fine_diag, fine_rhs, fine_x):
     """x += P coarse_x followed by a black half-sweep, in one launch over the black cells.
 
     Afterwards the black cells hold what the unfused pair stores; the red cells lack the
@@ -381,7 +388,8 @@ def prolong_smooth(coarse_shape, coarse_diag, coarse_x, fine_shape, fine_diag, f
     cnx, cny, cnz = coarse_shape
     nx, ny, nz = fine_shape
     wp.launch(prolong_smooth_kernel, dim=(nx, ny, (nz + 1) // 2),
-              inputs=[cnx, cny, cnz, coarse_diag, coarse_x, nx, ny, nz, fine_diag, fine_rhs], outputs=[fine_x],
+              inputs=[cnx, cny, cnz, coarse_diag, coarse_x, nx, ny, nz, fine_rows, fine_diag, fine_rhs],
+              outputs=[fine_x],
               device=fine_x.device)
 
 
@@ -392,6 +400,7 @@ def smooth_dot_kernel(
     nz: int,
     color: int,
     blocks: int,
+    rows: wp.array[wp.uint8],
     diag: wp.array[wp.uint8],
     rhs: wp.array[float],
     x: wp.array[float],
@@ -406,6 +415,8 @@ def smooth_dot_kernel(
         kk = m % half
         j = (m / half) % ny
         i = m / (half * ny)
+        if rows[i * ny + j] == wp.uint8(0):
+            continue
         for h in range(2):
             k = 2 * kk + h
             if k < nz:
@@ -422,11 +433,11 @@ def smooth_dot_kernel(
         dots[state[0], column, block] = s[0]
 
 
-def smooth_dot(shape, color: int, diag, rhs, x, state, column: int, dots):
+def smooth_dot(shape, color: int, rows, diag, rhs, x, state, column: int, dots):
     """A half-sweep of ``color`` that then records sum(rhs * x) over all cells as the partial sums
     dots[state[0], column, block] of its blocks (``pcg.dot_total`` adds them up)."""
     nx, ny, nz = shape
     blocks, bd = reduction_launch(nx * ny * ((nz + 1) // 2), x.device)
     wp.launch_tiled(smooth_dot_kernel, dim=[blocks],
-                    inputs=[nx, ny, nz, int(color), blocks, diag, rhs, x, state, int(column)], outputs=[dots],
+                    inputs=[nx, ny, nz, int(color), blocks, rows, diag, rhs, x, state, int(column)], outputs=[dots],
                     block_dim=bd, device=x.device)

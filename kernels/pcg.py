@@ -66,8 +66,8 @@ def start_kernel(tolerance: float, maxiter: int, dots: wp.array3d[float], tol_sq
 
 
 @wp.kernel
-def direction_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], z: wp.array[float], state: wp.array[int],
-                     dots: wp.array3d[float], p: wp.array[float]):
+def direction_kernel(n: int, nz: int, blocks: int, rows: wp.array[wp.uint8], diag: wp.array[wp.uint8],
+                     z: wp.array[float], state: wp.array[int], dots: wp.array3d[float], p: wp.array[float]):
     block, lane = wp.tid()
     it = state[0]
     rz = dot_total(dots, it, RZ)
@@ -76,17 +76,19 @@ def direction_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], z: wp.array[
     if it > 0 and old != 0.0:
         beta = rz / old
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
-        if diag[c] != wp.uint8(0):
+        if rows[c / nz] != wp.uint8(0) and diag[c] != wp.uint8(0):
             p[c] = z[c] + beta * p[c]
 
 
 @wp.kernel
-def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float],
-                        state: wp.array[int], q: wp.array[float], dots: wp.array3d[float]):
+def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, rows: wp.array[wp.uint8], diag: wp.array[wp.uint8],
+                        p: wp.array[float], state: wp.array[int], q: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, nx * ny * nz, blocks * wp.block_dim()):
-        d = int(diag[c])
+        d = int(0)
+        if rows[c / nz] != wp.uint8(0):
+            d = int(diag[c])
         if d != 0:
             k = c % nz
             j = (c / nz) % ny
@@ -101,8 +103,9 @@ def operator_dot_kernel(nx: int, ny: int, nz: int, blocks: int, diag: wp.array[w
 
 
 @wp.kernel
-def update_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array[float], q: wp.array[float],
-                      state: wp.array[int], x: wp.array[float], r: wp.array[float], dots: wp.array3d[float]):
+def update_dot_kernel(n: int, nz: int, blocks: int, rows: wp.array[wp.uint8], diag: wp.array[wp.uint8],
+                      p: wp.array[float], q: wp.array[float], state: wp.array[int], x: wp.array[float],
+                      r: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     it = state[0]
     pq = dot_total(dots, it, PQ)
@@ -112,7 +115,7 @@ def update_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], p: wp.array
         alpha = rz / pq
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
-        if diag[c] != wp.uint8(0):
+        if rows[c / nz] != wp.uint8(0) and diag[c] != wp.uint8(0):
             x[c] = x[c] + alpha * p[c]
             rc = r[c] - alpha * q[c]
             r[c] = rc
@@ -133,11 +136,13 @@ def check_kernel(maxiter: int, dots: wp.array3d[float], tol_sq: wp.array[float],
 
 
 @wp.kernel
-def jacobi_dot_kernel(n: int, blocks: int, diag: wp.array[wp.uint8], r: wp.array[float], state: wp.array[int],
-                      z: wp.array[float], dots: wp.array3d[float]):
+def jacobi_dot_kernel(n: int, nz: int, blocks: int, rows: wp.array[wp.uint8], diag: wp.array[wp.uint8],
+                      r: wp.array[float], state: wp.array[int], z: wp.array[float], dots: wp.array3d[float]):
     block, lane = wp.tid()
     v = float(0.0)
     for c in range(block * wp.block_dim() + lane, n, blocks * wp.block_dim()):
+        if rows[c / nz] == wp.uint8(0):
+            continue
         d = int(diag[c])
         zc = float(0.0)
         if d != 0:
@@ -168,27 +173,29 @@ def start(tolerance: float, maxiter: int, dots, tol_sq, state):
     _one_block(start_kernel, [float(tolerance), int(maxiter), dots], [tol_sq, state], state.device)
 
 
-def direction(diag, z, state, dots, p):
-    """p = z + beta p on active cells, beta = r.z / r.z of the previous iterate (0 at iteration 0)."""
+def direction(shape, rows, diag, z, state, dots, p):
+    """p = z + beta p on active cells, beta = r.z / r.z of the previous iterate (0 at iteration 0).
+    ``rows``: ``pressure.active_rows`` (rows without an active cell are skipped unread)."""
     n = int(p.shape[0])
     blocks, bd = reduction_launch(n, p.device)
-    wp.launch_tiled(direction_kernel, dim=[blocks], inputs=[n, blocks, diag, z, state, dots], outputs=[p],
-                    block_dim=bd, device=p.device)
+    wp.launch_tiled(direction_kernel, dim=[blocks], inputs=[n, int(shape[2]), blocks, rows, diag, z, state, dots],
+                    outputs=[p], block_dim=bd, device=p.device)
 
 
-def operator_dot(shape, diag, p, state, q, dots):
-    """q = A p on active cells and dots[state[0], PQ] += p . q."""
+def operator_dot(shape, rows, diag, p, state, q, dots):
+    """q = A p on active cells and p . q recorded in dots[state[0], PQ]."""
     nx, ny, nz = shape
     blocks, bd = reduction_launch(nx * ny * nz, q.device)
-    wp.launch_tiled(operator_dot_kernel, dim=[blocks], inputs=[nx, ny, nz, blocks, diag, p, state],
+    wp.launch_tiled(operator_dot_kernel, dim=[blocks], inputs=[nx, ny, nz, blocks, rows, diag, p, state],
                     outputs=[q, dots], block_dim=bd, device=q.device)
 
 
-def update_dot(diag, p, q, state, x, r, dots):
-    """alpha = r.z / p.q; x += alpha p, r -= alpha q on active cells; dots[state[0] + 1, RR] += r . r."""
+def update_dot(shape, rows, diag, p, q, state, x, r, dots):
+    """alpha = r.z / p.q; x += alpha p, r -= alpha q on active cells; r . r recorded in
+    dots[state[0] + 1, RR]."""
     n = int(r.shape[0])
     blocks, bd = reduction_launch(n, r.device)
-    wp.launch_tiled(update_dot_kernel, dim=[blocks], inputs=[n, blocks, diag, p, q, state],
+    wp.launch_tiled(update_dot_kernel, dim=[blocks], inputs=[n, int(shape[2]), blocks, rows, diag, p, q, state],
                     outputs=[x, r, dots], block_dim=bd, device=r.device)
 
 
@@ -197,12 +204,13 @@ def check(maxiter: int, dots, tol_sq, state):
     _one_block(check_kernel, [int(maxiter), dots, tol_sq], [state], state.device)
 
 
-def jacobi_dot(diag, r, state, z, dots):
-    """z = D^-1 r (0 at inactive cells) and dots[state[0], RZ] += r . z."""
+def jacobi_dot(shape, rows, diag, r, state, z, dots):
+    """z = D^-1 r on the active rows (0 at their inactive cells; z must be 0 in the other rows) and
+    r . z recorded in dots[state[0], RZ]."""
     n = int(r.shape[0])
     blocks, bd = reduction_launch(n, r.device)
-    wp.launch_tiled(jacobi_dot_kernel, dim=[blocks], inputs=[n, blocks, diag, r, state], outputs=[z, dots],
-                    block_dim=bd, device=r.device)
+    wp.launch_tiled(jacobi_dot_kernel, dim=[blocks], inputs=[n, int(shape[2]), blocks, rows, diag, r, state],
+                    outputs=[z, dots], block_dim=bd, device=r.device)
 
 
 @wp.kernel

@@ -108,6 +108,23 @@ def level_diag(shape, level_type, diag):
 
 
 @wp.kernel
+def active_rows_kernel(ny: int, nz: int, diag: wp.array[wp.uint8], rows: wp.array[wp.uint8]):
+    i, j, k = wp.tid()
+    row = i * ny + j
+    # Concurrent writers all store 1, so the race is benign.
+    if diag[row * nz + k] != wp.uint8(0):
+        rows[row] = wp.uint8(1)
+
+
+def active_rows(shape, diag, rows):
+    """rows[i * ny + j] = 1 where row (i, j, :) holds an active cell, else 0: the kernels that sweep
+    a level skip the other rows without reading their ``diag``."""
+    nx, ny, nz = shape
+    rows.zero_()
+    wp.launch(active_rows_kernel, dim=shape, inputs=[ny, nz, diag], outputs=[rows], device=rows.device)
+
+
+@wp.kernel
 def divergence_rhs_kernel(
     face_u: wp.array3d[float],
     face_v: wp.array3d[float],

@@ -18,13 +18,16 @@ AIR, FLUID, SOLID = 0, 1, 2
 
 
 def level(ct, device):
-    """(diag array, dense A, active mask) of cell types ``ct``."""
+    """(diag array, active-rows array, dense A, active mask) of cell types ``ct``."""
     A, active = reference_system(ct)
     level_type = wp.zeros(ct.size, dtype=wp.uint8, device=device)
     diag = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    rows = wp.zeros(ct.shape[0] * ct.shape[1], dtype=wp.uint8, device=device)
     pk.cell_type_to_level(wp.array(ct, dtype=wp.int32, device=device), level_type)
     pk.level_diag(ct.shape, level_type, diag)
-    return diag, A, active
+    pk.active_rows(ct.shape, diag, rows)
+    np.testing.assert_array_equal(rows.numpy(), active.reshape(ct.shape).any(axis=2).ravel())
+    return diag, rows, A, active
 
 
 def colours(shape):
@@ -45,6 +48,7 @@ def np_half_sweep(A, active, rhs, x, colour, col):
 def random_types(shape, rng):
     ct = rng.choice([AIR, SOLID, FLUID, FLUID, FLUID, FLUID], size=shape).astype(np.int32)
     ct[0, 0, 0] = AIR
+    ct[:, -2:, :] = AIR  # rows without an active cell, which the sweeps skip
     return ct
 
 
@@ -67,22 +71,27 @@ def test_first_sweep_is_red_then_black_from_zero(device):
     rng = np.random.default_rng(11)
     shape = (6, 5, 7)
     ct = random_types(shape, rng)
-    diag, A, active = level(ct, device)
+    diag, rows, A, active = level(ct, device)
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x = wp.array(np.full(ct.size, np.nan, np.float32), device=device)  # anything before
-    mgk.smooth_first(shape, diag, wp.array(rhs, device=device), x)
+    mgk.smooth_first(shape, rows, diag, wp.array(rhs, device=device), x)
     col = colours(shape)
     want = np_half_sweep(A, active, rhs, np.zeros(ct.size), 0, col)
     want = np_half_sweep(A, active, rhs, want, 1, col)
     np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-6)
     assert np.all(x.numpy()[~active] == 0.0)
+    # active cells only, on an x already 0 at the inactive ones: the same result
+    x0 = np.where(active, np.nan, 0.0).astype(np.float32)
+    x = wp.array(x0, device=device)
+    mgk.smooth_first(shape, rows, diag, wp.array(rhs, device=device), x, write_inactive=False)
+    np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-6)
 
 
 def test_residual_restrict_is_full_weighting_of_the_residual(device):
     rng = np.random.default_rng(12)
     shape = (7, 6, 5)
     ct = random_types(shape, rng)
-    diag, A, active = level(ct, device)
+    diag, rows, A, active = level(ct, device)
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     col = colours(shape)
     x = np_half_sweep(A, active, rhs, np.where(active, rng.standard_normal(ct.size), 0.0), 1, col).astype(np.float32)
@@ -109,7 +118,7 @@ def test_prolong_smooth_is_correction_then_black_half_sweep(device):
     rng = np.random.default_rng(13)
     shape = (8, 7, 6)
     ct = random_types(shape, rng)
-    diag, A, active = level(ct, device)
+    diag, rows, A, active = level(ct, device)
     cshape = coarse_shape(shape)
     ctype = wp.zeros(int(np.prod(cshape)), dtype=wp.uint8, device=device)
     cdiag = wp.zeros_like(ctype)
@@ -120,7 +129,8 @@ def test_prolong_smooth_is_correction_then_black_half_sweep(device):
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x = wp.array(x0, device=device)
-    mgk.prolong_smooth(cshape, cdiag, wp.array(xc, device=device), shape, diag, wp.array(rhs, device=device), x)
+    mgk.prolong_smooth(cshape, cdiag, wp.array(xc, device=device), shape, rows, diag, wp.array(rhs, device=device),
+                       x)
     col = colours(shape)
     corrected = x0 + np.where(active, np_prolong(cshape, cactive, xc, shape), 0.0)
     want = np_half_sweep(A, active, rhs, corrected, 1, col)
@@ -129,7 +139,7 @@ def test_prolong_smooth_is_correction_then_black_half_sweep(device):
     np.testing.assert_allclose(got[black], want[black], rtol=1e-5, atol=1e-5)
     np.testing.assert_array_equal(got[~black], x0[~black])  # red cells: left for the red half-sweep
     # ... which then gives the unfused result
-    mgk.smooth(shape, 0, diag, wp.array(rhs, device=device), x)
+    mgk.smooth(shape, 0, rows, diag, wp.array(rhs, device=device), x)
     np.testing.assert_allclose(x.numpy(), np_half_sweep(A, active, rhs, want, 0, col), rtol=1e-5, atol=1e-5)
 
 
@@ -137,13 +147,13 @@ def test_smooth_dot_sums_r_dot_z_into_its_slot(device):
     rng = np.random.default_rng(14)
     shape = (5, 6, 7)
     ct = random_types(shape, rng)
-    diag, A, active = level(ct, device)
+    diag, rows, A, active = level(ct, device)
     rhs = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x0 = np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32)
     x = wp.array(x0, device=device)
     dots = wp.zeros((3, 3, pcg.reduction_slots(device)), dtype=float, device=device)
     state = wp.array([2, 0], dtype=wp.int32, device=device)
-    mgk.smooth_dot(shape, 0, diag, wp.array(rhs, device=device), x, state, pcg.RZ, dots)
+    mgk.smooth_dot(shape, 0, rows, diag, wp.array(rhs, device=device), x, state, pcg.RZ, dots)
     want = np_half_sweep(A, active, rhs, x0, 0, colours(shape))
     np.testing.assert_allclose(x.numpy(), want, rtol=1e-5, atol=1e-5)
     d = dots.numpy()
@@ -159,13 +169,15 @@ def test_block_vcycle_matches_the_launched_levels(device):
     ct[rng.random(shape) < 0.05] = SOLID
     level_type = wp.zeros(ct.size, dtype=wp.uint8, device=device)
     diag = wp.zeros(ct.size, dtype=wp.uint8, device=device)
+    rows = wp.zeros(shape[0] * shape[1], dtype=wp.uint8, device=device)
     pk.cell_type_to_level(wp.array(ct, dtype=wp.int32, device=device), level_type)
     pk.level_diag(shape, level_type, diag)
+    pk.active_rows(shape, diag, rows)
     active = diag.numpy() > 0
     r = wp.array(np.where(active, rng.standard_normal(ct.size), 0.0).astype(np.float32), device=device)
     out = {}
     for block in (True, False):
-        mg = MultigridPreconditioner(shape, level_type, diag, device, block_levels=block)
+        mg = MultigridPreconditioner(shape, level_type, diag, rows, device, block_levels=block)
         mg.rebuild()
         z = wp.array(np.full(ct.size, np.nan, np.float32), device=device)
         mg.vcycle(r, z)

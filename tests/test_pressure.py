@@ -270,7 +270,9 @@ def test_smoother_and_residual_match_the_dense_operator(device):
     mgk.residual(shape, diag, wp.array(rhs, device=device), wp.array(x0, device=device), res)
     np.testing.assert_allclose(res.numpy(), np.where(active, rhs - A @ x0, 0.0), atol=1e-5)
     x = wp.array(x0, device=device)
-    mgk.smooth(shape, 1, diag, wp.array(rhs, device=device), x)
+    rows = wp.zeros(shape[0] * shape[1], dtype=wp.uint8, device=device)
+    pk.active_rows(shape, diag, rows)
+    mgk.smooth(shape, 1, rows, diag, wp.array(rhs, device=device), x)
     i, j, k = np.unravel_index(np.arange(ct.size), shape)
     black = (i + j + k) % 2 == 1
     d = np.diag(A)

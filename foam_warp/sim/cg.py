@@ -14,7 +14,8 @@ from foam_warp.kernels import pcg
 
 
 class FusedCG:
-    """One preconditioned CG solve of A x = b on a dense ``shape`` grid with active-cell ``diag``.
+    """One preconditioned CG solve of A x = b on a dense ``shape`` grid with active-cell ``diag``
+    and active rows ``rows`` (``pressure.active_rows``).
 
     ``r`` holds b on entry and the residual on exit; ``x`` must be 0 on entry (the pressure, reset
     by the assembly). ``precondition(r, z, state, dots)`` writes z = M r (z is 0 on entry
@@ -25,9 +26,9 @@ class FusedCG:
     (``pcg.dot_total``) and ``tol_sq[0]`` the squared absolute tolerance.
     """
 
-    def __init__(self, shape, diag, r, x, precondition, tolerance: float, maxiter: int, device_loop: bool):
+    def __init__(self, shape, rows, diag, r, x, precondition, tolerance: float, maxiter: int, device_loop: bool):
         self.shape = tuple(shape)
-        self.diag, self.r, self.x = diag, r, x
+        self.rows, self.diag, self.r, self.x = rows, diag, r, x
         self.precondition = precondition
         self.tolerance = float(tolerance)
         self.maxiter = int(maxiter)
@@ -55,8 +56,8 @@ class FusedCG:
                 self.iteration()
 
     def iteration(self) -> None:
-        pcg.direction(self.diag, self.z, self.state, self.dots, self.p)
-        pcg.operator_dot(self.shape, self.diag, self.p, self.state, self.q, self.dots)
-        pcg.update_dot(self.diag, self.p, self.q, self.state, self.x, self.r, self.dots)
+        pcg.direction(self.shape, self.rows, self.diag, self.z, self.state, self.dots, self.p)
+        pcg.operator_dot(self.shape, self.rows, self.diag, self.p, self.state, self.q, self.dots)
+        pcg.update_dot(self.shape, self.rows, self.diag, self.p, self.q, self.state, self.x, self.r, self.dots)
         pcg.check(self.maxiter, self.dots, self.tol_sq, self.state)
         self.precondition(self.r, self.z, self.state, self.dots)

@@ -33,13 +33,15 @@ class MultigridLevel:
     """One level of the multigrid hierarchy, flat arrays of ``shape`` cells.
 
     level_type: AIR/FLUID/SOLID (uint8); level_diag: active-cell diagonal of A (uint8, 0 inactive);
+    level_rows: 1 per (i, j) row holding an active cell (uint8, nx * ny; ``pressure.active_rows``);
     level_rhs, level_x: right-hand side and correction (units of velocity).
-    Level 0 borrows its type/diag from the solver and its rhs/x from the CG's vectors.
+    Level 0 borrows its type/diag/rows from the solver and its rhs/x from the CG's vectors.
     """
 
     shape: tuple[int, int, int]
     level_type: wp.array
     level_diag: wp.array
+    level_rows: wp.array
     level_rhs: wp.array | None
     level_x: wp.array | None
 
@@ -75,7 +77,7 @@ class MultigridPreconditioner:
     (the level count when none is).
     """
 
-    def __init__(self, shape, level0_type, level0_diag, device, smooth_sweeps: int = 2,
+    def __init__(self, shape, level0_type, level0_diag, level0_rows, device, smooth_sweeps: int = 2,
                  coarse_sweeps: int = 2, coarsest_size: int = 4, block_levels: bool = True):
         self.device = wp.get_device(device)
         if int(smooth_sweeps) < 1 or int(coarse_sweeps) < 1:
@@ -98,7 +100,7 @@ class MultigridPreconditioner:
         pools = [wp.zeros(pool, dtype=t, device=self.device) for t in (wp.uint8, wp.uint8, float, float)]
         self._pools = pools
         meta = []
-        self.levels = [MultigridLevel(shapes[0], level0_type, level0_diag, None, None)]
+        self.levels = [MultigridLevel(shapes[0], level0_type, level0_diag, level0_rows, None, None)]
         offset = 0
         for l in range(1, len(shapes)):
             m = sizes[l]
@@ -108,7 +110,8 @@ class MultigridPreconditioner:
                 offset += m
             else:
                 arrays = [wp.zeros(m, dtype=t, device=self.device) for t in (wp.uint8, wp.uint8, float, float)]
-            self.levels.append(MultigridLevel(shapes[l], *arrays))
+            rows = wp.zeros(shapes[l][0] * shapes[l][1], dtype=wp.uint8, device=self.device)
+            self.levels.append(MultigridLevel(shapes[l], arrays[0], arrays[1], rows, arrays[2], arrays[3]))
         self._block_meta = wp.array(np.asarray(meta, np.int32).reshape(-1, 4), dtype=int, device=self.device)
         # where a lone V-cycle (no CG around it) adds its r.z
         self._dots = wp.zeros((1, 3, pcg.reduction_slots(self.device)), dtype=float, device=self.device)
@@ -125,6 +128,7 @@ class MultigridPreconditioner:
             mgk.coarsen_cell_type(fine.shape, fine.level_type, coarse.shape, coarse.level_type)
             pk.level_diag(coarse.shape, coarse.level_type, coarse.level_diag)
             if l < self.first_block_level:  # the block V-cycle writes all of its levels' cells
+                pk.active_rows(coarse.shape, coarse.level_diag, coarse.level_rows)
                 coarse.level_x.zero_()
 
     def vcycle(self, r, z, state=None, dots=None, zeroed: bool = False):
@@ -149,9 +153,9 @@ class MultigridPreconditioner:
         launched = min(self.first_block_level, last)
         for l in range(launched):
             lv, nxt = levels[l], levels[l + 1]
-            mgk.smooth_first(lv.shape, lv.level_diag, rhs[l], x[l], write_inactive)
+            mgk.smooth_first(lv.shape, lv.level_rows, lv.level_diag, rhs[l], x[l], write_inactive)
             for color in down:
-                mgk.smooth(lv.shape, color, lv.level_diag, rhs[l], x[l])
+                mgk.smooth(lv.shape, color, lv.level_rows, lv.level_diag, rhs[l], x[l])
             mgk.residual_restrict(lv.shape, lv.level_diag, rhs[l], x[l], nxt.shape, nxt.level_diag, rhs[l + 1])
         if self.first_block_level <= last:
             _, diag_pool, rhs_pool, x_pool = self._pools
@@ -159,12 +163,14 @@ class MultigridPreconditioner:
                                   self.coarse_sweeps, diag_pool, rhs_pool, x_pool)
         else:
             coarsest = levels[last]
-            mgk.smooth_first(coarsest.shape, coarsest.level_diag, rhs[last], x[last], write_inactive)
+            mgk.smooth_first(coarsest.shape, coarsest.level_rows, coarsest.level_diag, rhs[last], x[last],
+                             write_inactive)
             half = [0, 1] * (self.coarse_sweeps - 1) + [1, 0] * self.coarse_sweeps
             self._smooth_sequence(coarsest, rhs[last], x[last], half, last == 0, state, dots)
         for l in range(launched - 1, -1, -1):
             lv, nxt = levels[l], levels[l + 1]
-            mgk.prolong_smooth(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_diag, rhs[l], x[l])
+            mgk.prolong_smooth(nxt.shape, nxt.level_diag, x[l + 1], lv.shape, lv.level_rows, lv.level_diag, rhs[l],
+                               x[l])
             self._smooth_sequence(lv, rhs[l], x[l], up, l == 0, state, dots)
 
     @staticmethod
@@ -172,9 +178,9 @@ class MultigridPreconditioner:
         """Half-sweeps of ``colors``; on the finest level the last one also sums r . z."""
         for h, color in enumerate(colors):
             if finest and h == len(colors) - 1:
-                mgk.smooth_dot(lv.shape, color, lv.level_diag, rhs, x, state, pcg.RZ, dots)
+                mgk.smooth_dot(lv.shape, color, lv.level_rows, lv.level_diag, rhs, x, state, pcg.RZ, dots)
             else:
-                mgk.smooth(lv.shape, color, lv.level_diag, rhs, x)
+                mgk.smooth(lv.shape, color, lv.level_rows, lv.level_diag, rhs, x)
 
 
 class PressureSolver:
@@ -208,6 +214,7 @@ class PressureSolver:
         self._rhs = wp.zeros(n, dtype=float, device=d)
         self.level_type = wp.zeros(n, dtype=wp.uint8, device=d)
         self.level_diag = wp.zeros(n, dtype=wp.uint8, device=d)
+        self.level_rows = wp.zeros(self.shape[0] * self.shape[1], dtype=wp.uint8, device=d)
 
         self.stats_count = wp.zeros(1, dtype=int, device=d)
         self.stats_missed = wp.zeros(1, dtype=int, device=d)
@@ -217,7 +224,7 @@ class PressureSolver:
 
         if self.preconditioner == "mg":
             self.multigrid = MultigridPreconditioner(
-                self.shape, self.level_type, self.level_diag, d,
+                self.shape, self.level_type, self.level_diag, self.level_rows, d,
                 smooth_sweeps=MG_SMOOTH_SWEEPS if smooth_sweeps is None else smooth_sweeps,
                 coarse_sweeps=MG_COARSE_SWEEPS if coarse_sweeps is None else coarse_sweeps,
                 coarsest_size=MG_COARSEST_SIZE if coarsest_size is None else coarsest_size,
@@ -231,8 +238,8 @@ class PressureSolver:
         # CUDA; without it, on the CPU, or with use_graphs=False (kernel-by-kernel profiling), the
         # CG reads its condition on the host every iteration.
         self.device_loop = d.is_cuda and use_graphs and wp.is_conditional_graph_supported()
-        self._cg = FusedCG(self.shape, self.level_diag, self._rhs, self._p, precondition, self.tolerance,
-                           self.max_iterations, self.device_loop)
+        self._cg = FusedCG(self.shape, self.level_rows, self.level_diag, self._rhs, self._p, precondition,
+                           self.tolerance, self.max_iterations, self.device_loop)
         self._graph = None
         self._graph_key = None
 
@@ -240,7 +247,7 @@ class PressureSolver:
         self.multigrid.vcycle(r, z, state, dots, zeroed=True)
 
     def _jacobi(self, r, z, state, dots):
-        pcg.jacobi_dot(self.level_diag, r, state, z, dots)
+        pcg.jacobi_dot(self.shape, self.level_rows, self.level_diag, r, state, z, dots)
 
     def project(self, cell_type, face_u, face_v, face_w) -> None:
         """Solves A p = -div u on FLUID cells and subtracts grad p from the faces (in place).
@@ -268,6 +275,7 @@ class PressureSolver:
         """Active cells and diagonal of A from ``cell_type`` (and the multigrid levels), rhs = -div u, p = 0."""
         pk.cell_type_to_level(cell_type, self.level_type)
         pk.level_diag(self.shape, self.level_type, self.level_diag)
+        pk.active_rows(self.shape, self.level_diag, self.level_rows)
         if self.multigrid is not None:
             self.multigrid.rebuild()
         pk.divergence_rhs(self.shape, face_u, face_v, face_w, self.level_diag, self._rhs, self._p)
