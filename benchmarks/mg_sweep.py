@@ -66,9 +66,10 @@ def main(argv=None) -> int:
         p.error("--device cuda: Warp finds no CUDA device here")
     device = wp.get_device(args.device)
     configs = CONFIGS if args.configs == "all" else CONFIGS[:1]
-    out = {"device": device.name, "sweep": sweep(device, args.res, configs, repeat=args.repeat)}
-    if args.configs == "default":
+    out = {"device": device.name}
+    if args.configs == "default":  # launched first: it does not need the block kernel
         out["sweep_launched_levels"] = sweep(device, args.res, configs, repeat=args.repeat, block_levels=False)
+    out["sweep"] = sweep(device, args.res, configs, repeat=args.repeat)
     if device.is_cuda:
         out["breakdown"] = kernel_breakdown(device, args.res[0])
         timing.print_breakdown(f"mg projection {args.res[0]}^3, iterations {out['breakdown']['solve']['iterations']}",
