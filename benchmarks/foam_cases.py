@@ -50,18 +50,22 @@ def _camera(nx: int, ny: int):
 
 def _synthetic_maps(camera, device, seed: int = 0) -> MapState:
     """Maps of a water surface seen from ``camera``: everything covered at 2 m view depth, with
-    random discs of fast, convex flow (about a fifth of the nodes) as the candidate region."""
+    random discs of fast flow, each a cap of curvature 20 1/m towards the camera (about a fifth
+    of the nodes), as the candidate region."""
     nx, ny = camera.nodes
     rng = np.random.default_rng(seed)
     j, i = np.mgrid[0:ny, 0:nx]
     fast = np.zeros((ny, nx), bool)
+    w = np.full((ny, nx), 2.0)
+    footprint = 2.0 * 2.0 / (nx * float(camera.projection[0, 0]))  # m per node at 2 m
     for _ in range(40):
         cx, cy, r = rng.uniform(0, nx), rng.uniform(0, ny), rng.uniform(0.02, 0.08) * nx
-        fast |= (i - cx) ** 2 + (j - cy) ** 2 <= r * r
+        d2 = (i - cx) ** 2 + (j - cy) ** 2
+        fast |= d2 <= r * r
+        w = np.minimum(w, 2.0 - np.maximum(r * r - d2, 0.0) * footprint**2 / (2.0 * 0.05))
     maps = MapState.allocate(nx, ny, device)
-    z = np.float32(camera.depth_scale * 2.0 + camera.depth_offset)
     maps.mask.fill_(1.0)
-    maps.depth_f.fill_(float(z))
+    maps.depth_f.assign(wp.array((camera.depth_scale * w + camera.depth_offset).astype(np.float32), device=device))
     maps.accel_f.assign(wp.array(np.where(fast, 0.5, 0.0).astype(np.float32), device=device))
     maps.curvature.assign(wp.array(np.where(fast, 1.0, 0.0).astype(np.float32), device=device))
     return maps
@@ -88,8 +92,9 @@ def _fields(grid: Grid, device, seed: int = 0):
 
 
 def _foam_config(max_particles: int):
-    return SimpleNamespace(enabled=True, every_step=False, gamma=1e-4, beta=0.1, weber_scale=1.0,
-                           max_per_triangle=16, max_particles=max_particles, lifetime=(1.5, 3.0))
+    from foam_warp.scene.schema import FoamConfig
+
+    return FoamConfig(max_particles=max_particles)
 
 
 def bench_candidates_marching(device, nx: int = 400, ny: int = 300, repeat: int = 20) -> dict:
@@ -99,7 +104,8 @@ def bench_candidates_marching(device, nx: int = 400, ny: int = 300, repeat: int 
     tris = TriangleState.allocate(nx, ny, device)
 
     def run():
-        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.curvature, 1e-4, 0.1, maps.candidate)
+        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, camera, 0.01, (2.0, 15.0),
+                                            (3.0, 20.0), maps.candidate)
         marching_squares.marching_squares(maps.candidate, camera.spacing, tris.cell_tris, tris.cell_offset,
                                           tris.tri_xy, tris.tri_count)
 
@@ -120,7 +126,7 @@ def bench_emit(device, nx: int = 400, ny: int = 300, resolution: int = 128, repe
 
     def run():
         system.foam.foam_count.zero_()
-        system.emit(maps, fields, frame=1)
+        system.emit(maps, fields, frame=1, elapsed=1.0 / 30.0, accel_dt=1.0 / 60.0)
 
     result = _timed(run, device, repeat)
     stats = system.frame_stats()

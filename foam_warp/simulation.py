@@ -114,7 +114,12 @@ class Simulation:
             self.screen.curvature()
         if self.foam is not None:
             with self.clock("foam_emit"):
-                self.foam.emit(self.screen.maps, self.solver.fields, frame)
+                # The rate covers the time since the last emission: a step with every_step, else a frame;
+                # each emission keys its own random streams (the step index, else the frame).
+                every_step = self.scene.foam.every_step
+                self.foam.emit(self.screen.maps, self.solver.fields, self._step_index if every_step else frame,
+                               self.step_dt if every_step else self.frame_dt, self.step_dt,
+                               self.solver.solids, self.solver.sim_time)
 
     def _step(self, frame: int) -> None:
         with self.clock("flip_step"):

@@ -1,4 +1,4 @@
-"""3D foam-sourcing triangles and Weber-number foam emission (Algorithm 1 steps 10-11).
+"""3D foam-sourcing triangles and rate-based foam emission (Algorithm 1 steps 10-11).
 
 **3D triangles** (Kim & Kim 2022, Eq 9-10). Each 2D triangle vertex (x_p, y_p), in pixels, takes
 its depth z_p from the denoised depth map Z*: bilinear over the four nodes of the lattice cell
@@ -8,20 +8,24 @@ takes the covered one's depth). The vertex then goes back to world space with Q 
 w = (1 - q43 z_p) / (q41 (2x_p/W - 1) + q42 (2y_p/H - 1) + q44),
 (x, y, z, 1) = Q ((2x_p/W - 1) w, (2y_p/H - 1) w, z_p, w) (``unproject`` of kernels/unproject.py).
 
-**Particles per triangle** (the paper defers the count to Kim et al. 2016/2021; this is ours).
-For triangle t with world vertices a, b, c, centroid x_t and area A_t:
+**Particles per triangle: a rate** (the paper defers the count to Kim et al. 2016/2021; this is
+ours, DESIGN.md section 3). For triangle t with world vertices a, b, c, centroid x_t, area A_t
+(m^2) and screen centroid (x_t', y_t') (pixels):
 
-    u_t  = grid velocity at x_t (trilinear on the MAC faces)
-    L_t  = sqrt(2 A_t)                                  (m; the leg of a right isosceles triangle)
-    We_t = rho |u_t|^2 L_t / sigma                      (rho = 1000 kg/m^3, sigma = 0.0728 N/m)
-    s_t  = weber_scale * We_t / We_ref                  (We_ref = 100)
-    n_t  = min(max_per_triangle, floor(s_t) + [xi_t < s_t - floor(s_t)])
+    u_t   = grid velocity at x_t (trilinear on the MAC faces), m/s
+    We_t  = rho |u_t|^2 L / sigma        (rho = 1000 kg/m^3, sigma = 0.0728 N/m, L = 1 cm)
+    C_t   = C* bilinear at (x_t'/h, y_t'/h)  (the Eq 12 weight in [0, 1], kernels/marching_squares.py)
+    E_t   = rate * A_t * C_t * ramp(We_t; We_lo, We_hi) * dt_e
+    n_t   = floor(E_t) + [xi_t < E_t - floor(E_t)]
 
-with xi_t uniform in [0, 1) (stochastic rounding, so E[n_t] = s_t below the cap). We_ref = 100 is
-the Weber number of a triangle that emits one particle on average at weber_scale = 1: water at
-1 m/s over a 7 mm triangle (one 400x300 map cell seen from 2.5 m), so fast splashes give a few
-particles per triangle and slow flow almost none. The count is per emission call (one per output
-frame, or one per step with ``foam.every_step``).
+``rate`` is foam particles per m^2 of candidate surface per second at full weight, dt_e the time
+since the last emission (the frame length, or the step length with ``foam.every_step``) and
+xi_t uniform in [0, 1) (stochastic rounding, so E[n_t] = E_t). L is a physical length, the
+size of a crest or droplet (1 cm: water at 1 m/s has We = 137), not the triangle's size, so We
+does not change with the screen resolution; the area A_t is world area, so the total
+sum_t E_t is the integral of rate * C* * ramp(We) over the candidate surface times dt_e and does
+not change with the grid or screen resolution, the frame rate, the substeps or every_step.
+The paper's hard cut on the triangle count is gone: the total is capped by the capacity only.
 
 **Positions and state.** Particle k of triangle t sits at
 a (1 - sqrt(r1)) + b sqrt(r1) (1 - r2) + c sqrt(r1) r2 (uniform in the triangle), with velocity
@@ -36,11 +40,15 @@ import warp as wp
 
 from .common import hash_u32, sample_velocity
 from .foam_advect import classify
+from .marching_squares import smooth_ramp
 from .unproject import unproject
 
 WATER_DENSITY = 1000.0
 SURFACE_TENSION = 0.0728
-WEBER_REFERENCE = 100.0
+WEBER_LENGTH = 0.01
+"""L of the Weber number, m."""
+MAX_EXPECTED = wp.constant(1.0e6)
+"""Bound on E_t (keeps n_t in int32 whatever the rate)."""
 ROUNDING_STREAM = wp.constant(0x7FFFFFFF)
 
 
@@ -125,57 +133,85 @@ def stream(seed: wp.uint32, frame: int, tri: int, k: int):
     return hash_u32(s ^ wp.uint32(k))
 
 
+@wp.func
+def node_bilinear(field: wp.array2d[float], gx: float, gy: float):
+    """``field`` (Ny, Nx) bilinear at lattice coordinates (gx, gy), clamped into the lattice."""
+    ny = field.shape[0]
+    nx = field.shape[1]
+    i = wp.max(wp.min(int(wp.floor(gx)), nx - 2), 0)
+    j = wp.max(wp.min(int(wp.floor(gy)), ny - 2), 0)
+    fx = wp.clamp(gx - float(i), 0.0, 1.0)
+    fy = wp.clamp(gy - float(j), 0.0, 1.0)
+    bottom = field[j, i] * (1.0 - fx) + field[j, i + 1] * fx
+    top = field[j + 1, i] * (1.0 - fx) + field[j + 1, i + 1] * fx
+    return bottom * (1.0 - fy) + top * fy
+
+
 @wp.kernel
-def weber_count_kernel(
+def emission_count_kernel(
+    tri_xy: wp.array2d[wp.vec2],
     tri_world: wp.array2d[wp.vec3],
     tri_count: wp.array[wp.int32],
+    candidate: wp.array2d[float],
+    h: float,
+    eye: wp.vec3,
     face_u: wp.array3d[float],
     face_v: wp.array3d[float],
     face_w: wp.array3d[float],
     lower: wp.vec3,
     dx: float,
-    weber_factor: float,
-    max_per_triangle: int,
+    rate_dt: float,
+    weber_per_speed2: float,
+    weber_lo: float,
+    weber_hi: float,
     seed: wp.uint32,
     frame: int,
+    tri_expected: wp.array[float],
     tri_emit: wp.array[wp.int32],
 ):
     t = wp.tid()
     n = int(0)
+    e = float(0.0)
     if t < tri_count[0]:
         a = tri_world[t, 0]
         b = tri_world[t, 1]
         c = tri_world[t, 2]
         if wp.isfinite(a) and wp.isfinite(b) and wp.isfinite(c):
-            u = sample_velocity(face_u, face_v, face_w, lower, dx, (a + b + c) / 3.0)
-            area = 0.5 * wp.length(wp.cross(b - a, c - a))
-            s = weber_factor * wp.dot(u, u) * wp.sqrt(2.0 * area)
-            s = wp.min(s, float(max_per_triangle))
-            f = wp.floor(s)
+            centroid = (a + b + c) / 3.0
+            u = sample_velocity(face_u, face_v, face_w, lower, dx, centroid)
+            area = 0.5 * wp.abs(wp.dot(wp.cross(b - a, c - a), wp.normalize(centroid - eye)))
+            p = (tri_xy[t, 0] + tri_xy[t, 1] + tri_xy[t, 2]) / (3.0 * h)
+            weight = node_bilinear(candidate, p[0], p[1])
+            weber = weber_per_speed2 * wp.dot(u, u)
+            e = wp.min(rate_dt * area * weight * smooth_ramp(weber, weber_lo, weber_hi), MAX_EXPECTED)
+            f = wp.floor(e)
             n = int(f)
             state = stream(seed, frame, t, ROUNDING_STREAM)
-            if wp.randf(state) < s - f:
+            if wp.randf(state) < e - f:
                 n += 1
-            n = wp.min(n, max_per_triangle)
+    tri_expected[t] = e
     tri_emit[t] = n
 
 
-def weber_counts(
-    tri_world, tri_count, face_u, face_v, face_w, lower, dx: float,
-    weber_scale: float, max_per_triangle: int, seed: int, frame: int, tri_emit,
+def emission_counts(
+    tri_xy, tri_world, tri_count, candidate, h: float, eye, face_u, face_v, face_w, lower, dx: float,
+    rate: float, elapsed: float, weber, seed: int, frame: int, tri_expected, tri_emit,
 ) -> None:
-    """n_t of the module docstring into ``tri_emit`` (capacity,) int32; 0 past ``tri_count``."""
+    """E_t and n_t of the module docstring into ``tri_expected`` (float) and ``tri_emit`` (int32),
+    both (capacity,), 0 past ``tri_count``. ``rate``: particles / m^2 / s; ``elapsed``: dt_e (s);
+    ``weber``: (We_lo, We_hi); ``frame``: the emission's key in the random streams."""
     if tri_world.shape[0] == 0:
         return
-    weber_factor = float(weber_scale) * WATER_DENSITY / (SURFACE_TENSION * WEBER_REFERENCE)
+    weber_per_speed2 = WATER_DENSITY * WEBER_LENGTH / SURFACE_TENSION
     wp.launch(
-        weber_count_kernel,
+        emission_count_kernel,
         dim=tri_world.shape[0],
         inputs=[
-            tri_world, tri_count, face_u, face_v, face_w, wp.vec3(*lower), float(dx),
-            weber_factor, int(max_per_triangle), wp.uint32(int(seed) & 0xFFFFFFFF), int(frame),
+            tri_xy, tri_world, tri_count, candidate, float(h), wp.vec3(*(float(e) for e in eye)), face_u, face_v, face_w, wp.vec3(*lower), float(dx),
+            float(rate) * float(elapsed), weber_per_speed2, float(weber[0]), float(weber[1]),
+            wp.uint32(int(seed) & 0xFFFFFFFF), int(frame),
         ],
-        outputs=[tri_emit],
+        outputs=[tri_expected, tri_emit],
         device=tri_world.device,
     )
 

@@ -1,20 +1,36 @@
-"""Foam candidate region (Eq 12) and marching squares over it (Algorithm 1 steps 8-9).
+"""Foam candidate weights (Eq 12) and marching squares over them (Algorithm 1 steps 8-9).
 
-Candidates (Kim & Kim 2022, Eq 12): on the (Ny, Nx) node lattice of the screen maps,
+Candidates (Kim & Kim 2022, Eq 12): the paper keeps a node when D* > gamma and F* > beta, with
+D* the denoised acceleration map and F* the curvature of the denoised depth map. Here both
+criteria are physical quantities through smooth ramps, and C* is a weight in [0, 1] on the
+(Ny, Nx) node lattice of the screen maps:
 
-    C*[j, i] = 1  if M[j, i] = 1 and D*[j, i] > gamma and F*[j, i] > beta,  else 0,
+    a[j, i]  = D*[j, i] / dt_D                       (m/s^2; D* is |v(t + dt_D) - v(t)| in m/s,
+                                                      measured over the step length dt_D)
+    k[j, i]  = mean curvature of Z* at the world scale R (1/m, ``crest_curvature``)
+    C*[j, i] = M[j, i] * ramp(a; a_lo, a_hi) * ramp(k; k_lo, k_hi)
+    ramp(x; lo, hi) = 0 for x <= lo, 1 for x >= hi, s^2 (3 - 2 s) with s = (x - lo)/(hi - lo) between
 
-with D* the denoised acceleration map, F* the curvature of the denoised depth map and M the
-coverage mask (an uncovered node never becomes a candidate, whatever the filters left there).
+(``smooth_ramp`` below; lo = hi is a step at lo). An uncovered node (M = 0) never becomes a
+candidate, whatever the filters left there. The paper's hard cuts are the limit
+lo = hi = gamma / dt_D and lo = hi = beta. **Departure:** the paper thresholds F* of Eq 11 (van
+der Laan's curvature, one node apart); that F* sees the spheres of single particles on a map
+whose nodes are finer than the particles and not on a coarser one, so the foam changed threefold
+between 200x150 and 400x300 maps. ``k`` is the same mean curvature (1/m) of the same denoised
+depth Z*, measured over a fixed world length R = 5 cm instead of one node: for
+w = w0 + s^2 / (2 rho) the mean view depth over a ring of radius R exceeds that over the ring of
+radius R/2 by (<s^2>_R - <s^2>_R/2) / (2 rho), so k = 2 (<w>_R - <w>_R/2) / (<s^2>_R - <s^2>_R/2)
+(a sphere of radius rho facing the camera gives k = 1/rho, like F*). F* is still computed and written to the maps.
 
-Marching squares fills the *inside* of the binary field C* with triangles. Cell (j, i) is the
+Marching squares fills the region {C* > 0} with triangles (emission weights each triangle by C*
+sampled at its centroid, kernels/foam_emit.py). Cell (j, i) is the
 square between nodes (i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1) (corners c0..c3,
 counter-clockwise with x to the right and y up); node (i, j) sits at pixel (i*h, j*h). Walking
 the cell's boundary c0, e0, c1, e1, c2, e2, c3, e3 (e_k the midpoint of the edge from c_k to
 c_(k+1)) and keeping the inside corners and the midpoints of the edges whose two corners differ
 gives the inside polygon of every one of the 16 cases; it is convex and is fanned from its first
 vertex into (vertices - 2) triangles, all counter-clockwise. Vertices sit at edge midpoints
-because C* is binary. The two saddle cases (5 and 10: diagonal corners inside) are resolved
+(the region is the binary field C* > 0). The two saddle cases (5 and 10: diagonal corners inside) are resolved
 deterministically as *connected* (the centre, with the corner average 1/2, counts as inside), so
 they give a hexagon of 4 triangles; a cell gives at most 4 triangles, hence the capacity
 4 (Nx - 1)(Ny - 1). The area covered per cell is 0, 1/8, 1/2, 3/4, 7/8 or 1 cell for 0, 1,
@@ -26,31 +42,122 @@ order within a cell) and the triangle count stays on the device.
 """
 import warp as wp
 
+CURVATURE_SCALE = 0.05
+"""R (m, world) of ``crest_curvature``: the scale of a crest, coarser than the particles' bumps
+(which a fine map resolves and a coarse one does not), so the criterion does not change with the
+screen resolution (benchmarks/foam_defaults.py measures it)."""
+MAX_RING_NODES = wp.constant(12.0)
+RING_SAMPLES = wp.constant(16)
+
+
+@wp.func
+def smooth_ramp(x: float, lo: float, hi: float):
+    """0 for x <= lo, 1 for x >= hi, smoothstep s^2 (3 - 2 s), s = (x - lo)/(hi - lo), between."""
+    if x <= lo:
+        return 0.0
+    if x >= hi:
+        return 1.0
+    s = (x - lo) / (hi - lo)
+    return s * s * (3.0 - 2.0 * s)
+
+
+@wp.func
+def ring_mean(depth_f: wp.array2d[float], mask: wp.array2d[float], j: int, i: int, r: float, z0: float, jump: float):
+    """Sums over the RING_SAMPLES nodes nearest to the ring of ``r`` nodes around node (j, i) that are
+    covered and within ``jump`` (clip units) of ``z0``: (clip depth z', count, squared distance in
+    nodes)."""
+    ny = depth_f.shape[0]
+    nx = depth_f.shape[1]
+    total = float(0.0)
+    count = float(0.0)
+    dist2 = float(0.0)
+    for k in range(RING_SAMPLES):
+        theta = 2.0 * wp.pi * float(k) / float(RING_SAMPLES)
+        di = int(wp.round(r * wp.cos(theta)))
+        dj = int(wp.round(r * wp.sin(theta)))
+        ii = i + di
+        jj = j + dj
+        if jj >= 0 and jj < ny and ii >= 0 and ii < nx:
+            if mask[jj, ii] > 0.5 and wp.abs(depth_f[jj, ii] - z0) <= jump:
+                total += depth_f[jj, ii]
+                count += 1.0
+                dist2 += float(di * di + dj * dj)
+    return wp.vec3(total, count, dist2)
+
+
+@wp.func
+def crest_curvature(
+    mask: wp.array2d[float], depth_f: wp.array2d[float], j: int, i: int,
+    depth_scale: float, depth_offset: float, node_footprint: float, scale: float,
+):
+    """Mean curvature (1/m) of Z* at the world scale ``scale`` around node (j, i): for a surface
+    w = w0 + s^2 / (2 rho) seen along the view axis, the mean view depth over a ring of nodes
+    exceeds that over an inner ring by (mean s^2 outer - mean s^2 inner) / (2 rho), so
+    H = 2 (mean w outer - mean w inner) / (mean s^2 outer - mean s^2 inner), exact for the
+    paraboloid whatever nodes the rings hit (rings of R and R/2, s = node distance times the
+    node's footprint); 0 where fewer than half of either ring is covered and continuous (within
+    2 R of the node's depth)."""
+    z0 = depth_f[j, i]
+    w0 = (z0 - depth_offset) / depth_scale
+    r = wp.min(scale / (node_footprint * wp.max(w0, 1.0e-6)), float(MAX_RING_NODES))
+    r = wp.max(r, 2.0)
+    radius = r * node_footprint * w0
+    jump = 2.0 * radius * depth_scale
+    outer = ring_mean(depth_f, mask, j, i, r, z0, jump)
+    inner = ring_mean(depth_f, mask, j, i, 0.5 * r, z0, jump)
+    half = 0.5 * float(RING_SAMPLES)
+    if outer[1] < half or inner[1] < half:
+        return 0.0
+    dw = (outer[0] / outer[1] - inner[0] / inner[1]) / depth_scale
+    footprint = node_footprint * w0
+    ds2 = (outer[2] / outer[1] - inner[2] / inner[1]) * footprint * footprint
+    return 2.0 * dw / ds2
+
 
 @wp.kernel
 def candidates_kernel(
     mask: wp.array2d[float],
     accel_f: wp.array2d[float],
-    curvature: wp.array2d[float],
-    gamma: float,
-    beta: float,
+    depth_f: wp.array2d[float],
+    depth_scale: float,
+    depth_offset: float,
+    node_footprint: float,
+    scale: float,
+    inv_dt: float,
+    accel_lo: float,
+    accel_hi: float,
+    curv_lo: float,
+    curv_hi: float,
     candidate: wp.array2d[float],
 ):
     j, i = wp.tid()
     c = float(0.0)
-    if mask[j, i] > 0.5 and accel_f[j, i] > gamma and curvature[j, i] > beta:
-        c = 1.0
+    if mask[j, i] > 0.5:
+        ramp_a = smooth_ramp(accel_f[j, i] * inv_dt, accel_lo, accel_hi)
+        if ramp_a > 0.0:
+            k = crest_curvature(mask, depth_f, j, i, depth_scale, depth_offset, node_footprint, scale)
+            c = ramp_a * smooth_ramp(k, curv_lo, curv_hi)
     candidate[j, i] = c
 
 
-def compute_candidates(mask, accel_f, curvature, gamma: float, beta: float, candidate) -> None:
-    """C* of Eq 12 into ``candidate`` (Ny, Nx), 1.0 inside and 0.0 outside."""
+def compute_candidates(mask, accel_f, depth_f, camera, accel_dt: float, acceleration, curvature_ramp,
+                       candidate, scale: float = CURVATURE_SCALE) -> None:
+    """C* of Eq 12 (module docstring) into ``candidate`` (Ny, Nx), a weight in [0, 1].
+
+    ``depth_f``: Z* (clip z'), with ``camera`` (depth_scale, depth_offset, nodes, projection) giving
+    each node's world footprint; ``accel_dt``: the step length (s) that D* was measured over;
+    ``acceleration``: (lo, hi) m/s^2; ``curvature_ramp``: (lo, hi) 1/m; ``scale``: R (m) of
+    ``crest_curvature``."""
     if candidate.size == 0:
         return
+    nx = int(camera.nodes[0])
+    node_footprint = 2.0 / (nx * float(camera.projection[0, 0]))
     wp.launch(
         candidates_kernel,
         dim=candidate.shape,
-        inputs=[mask, accel_f, curvature, float(gamma), float(beta)],
+        inputs=[mask, accel_f, depth_f, float(camera.depth_scale), float(camera.depth_offset),
+                node_footprint, float(scale), 1.0 / float(accel_dt), float(acceleration[0]), float(acceleration[1]),
+                float(curvature_ramp[0]), float(curvature_ramp[1])],
         outputs=[candidate],
         device=candidate.device,
     )
@@ -58,15 +165,15 @@ def compute_candidates(mask, accel_f, curvature, gamma: float, beta: float, cand
 
 @wp.func
 def cell_case(candidate: wp.array2d[float], j: int, i: int):
-    """4-bit case of cell (j, i): bit k set when corner c_k is inside C*."""
+    """4-bit case of cell (j, i): bit k set when corner c_k is inside {C* > 0}."""
     case = int(0)
-    if candidate[j, i] > 0.5:
+    if candidate[j, i] > 0.0:
         case = case | 1
-    if candidate[j, i + 1] > 0.5:
+    if candidate[j, i + 1] > 0.0:
         case = case | 2
-    if candidate[j + 1, i + 1] > 0.5:
+    if candidate[j + 1, i + 1] > 0.0:
         case = case | 4
-    if candidate[j + 1, i] > 0.5:
+    if candidate[j + 1, i] > 0.0:
         case = case | 8
     return case
 
@@ -173,7 +280,7 @@ def triangle_capacity(nx: int, ny: int) -> int:
 
 
 def marching_squares(candidate, h: float, cell_tris, cell_offset, tri_xy, tri_count) -> None:
-    """Triangles filling the inside of ``candidate`` (Ny, Nx) into ``tri_xy``.
+    """Triangles filling {``candidate`` > 0} (Ny, Nx) into ``tri_xy``.
 
     ``cell_tris``, ``cell_offset``: int32 scratch of (Ny - 1)(Nx - 1) entries (per-cell triangle
     counts and their exclusive scan). ``tri_xy``: (capacity, 3) vec2, the vertices in pixels

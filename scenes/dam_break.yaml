@@ -15,7 +15,6 @@ fluid:
 pressure: {preconditioner: mg, tolerance: 1.0e-4, max_iterations: 200}
 camera: {position: [0.5, 0.95, 2.5], look_at: [0.5, 0.35, 0.5], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen: {resolution: [200, 150], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam: {enabled: true, gamma: 1.0e-4, beta: 0.1, weber_scale: 0.02, max_per_triangle: 16,
-       max_particles: 200000, lifetime: [1.0, 2.0]}
+foam: {enabled: true, max_particles: 200000}   # a capacity sized for the CPU (200k x 2 slots), not an emission factor
 denoiser: {kind: adaptive}
 output: {dir: out/dam_break, usd: true, maps: false, preview: false}

@@ -17,7 +17,6 @@ emitters:
      motion: {type: rotate, axis: [0, 1, 0], pivot: [0.5, 0.7, 0.5], angular_velocity: 1.5}}
 camera: {position: [0.5, 1.3, 2.1], look_at: [0.5, 0.2, 0.5], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen: {resolution: [400, 300], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam: {enabled: true, gamma: 1.0e-4, beta: 0.1, weber_scale: 1.0, max_per_triangle: 16,
-       max_particles: 2000000, lifetime: [1.5, 3.0]}
+foam: {enabled: true}
 denoiser: {kind: network, checkpoint: default}
 output: {dir: out/rotating_emitter, usd: true}

@@ -10,6 +10,6 @@ fluid:
 pressure: {preconditioner: mg, tolerance: 1.0e-5, max_iterations: 200}
 camera: {position: [0.25, 0.6, 1.3], look_at: [0.25, 0.15, 0.25], fov_deg: 45}
 screen: {resolution: [100, 75], spacing: 2.0}
-foam: {enabled: false}
+foam: {enabled: true}   # still water: the foam defaults emit none (benchmarks/foam_defaults.py)
 denoiser: {kind: none}
 output: {dir: out/tank_rest}

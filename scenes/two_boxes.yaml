@@ -19,7 +19,6 @@ solids:
      motion: {type: rotate, axis: [0, 1, 0], angular_velocity: -3.0}}
 camera: {position: [0.75, 1.35, 2.3], look_at: [0.75, 0.15, 0.5], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen: {resolution: [400, 300], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam: {enabled: true, every_step: false, gamma: 1.0e-4, beta: 0.1, weber_scale: 1.0,
-       max_per_triangle: 16, max_particles: 2000000, lifetime: [1.5, 3.0]}
+foam: {enabled: true, every_step: false}
 denoiser: {kind: network, checkpoint: default}
 output: {dir: out/two_boxes, usd: true, maps: false, preview: false}

@@ -18,7 +18,6 @@ emitters:
      start: 0.0, stop: 3.0}
 camera: {position: [0.55, 1.2, 1.5], look_at: [0.55, 0.05, 0.3], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen: {resolution: [400, 300], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam: {enabled: true, gamma: 1.0e-4, beta: 0.1, weber_scale: 1.0, max_per_triangle: 16,
-       max_particles: 2000000, lifetime: [1.5, 3.0]}
+foam: {enabled: true}
 denoiser: {kind: network, checkpoint: default}
 output: {dir: out/u_corridor, usd: true}

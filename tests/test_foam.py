@@ -75,20 +75,46 @@ def signed_areas(tri):
     return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
 
 
-def test_candidates_match_numpy(device):
-    rng = np.random.default_rng(1)
-    shape = (23, 31)
-    mask = (rng.random(shape) > 0.3).astype(np.float32)
-    accel = rng.random(shape).astype(np.float32) * 2e-4
-    curv = (rng.random(shape).astype(np.float32) - 0.5)
-    out = wp.zeros(shape, dtype=float, device=device)
-    marching_squares.compute_candidates(
-        wp.array(mask, device=device), wp.array(accel, device=device), wp.array(curv, device=device),
-        1e-4, 0.1, out,
-    )
-    ref = ((mask > 0.5) & (accel > 1e-4) & (curv > 0.1)).astype(np.float32)
-    np.testing.assert_array_equal(out.numpy(), ref)
-    assert 0 < ref.sum() < ref.size
+def smoothstep(x, lo, hi):
+    t = np.clip((np.asarray(x, np.float64) - lo) / (hi - lo), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def paraboloid_maps(cam, device, rho, accel):
+    """Z* of the view-space surface w = 2 + s^2 / (2 rho) (s: lateral distance from the view axis,
+    m), D* = ``accel`` (Ny, Nx) and M = 1, as clip depths on ``cam``'s node lattice."""
+    nx, ny = cam.nodes
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny))
+    fx, fy = cam.projection[0, 0], cam.projection[1, 1]
+    X, Y = (2.0 * i / nx - 1.0) / fx, (2.0 * j / ny - 1.0) / fy  # lateral offset per metre of depth
+    w = 2.0 + ((2.0 * X) ** 2 + (2.0 * Y) ** 2) / (2.0 * rho)  # s ~ 2 X near the axis
+    maps = MapState.allocate(nx, ny, device)
+    maps.mask.fill_(1.0)
+    maps.depth_f.assign(wp.array((cam.depth_scale * w + cam.depth_offset).astype(np.float32), device=device))
+    maps.accel_f.assign(wp.array(accel.astype(np.float32), device=device))
+    return maps
+
+
+def test_candidates_are_physical_ramps(device):
+    """C* = M ramp(D*/dt) ramp(k): the acceleration ramp exact, the curvature of a paraboloid of
+    radius rho read as 1/rho at two screen resolutions, uncovered nodes never candidates."""
+    dt, rho = 0.02, 0.25
+    for nx, ny in ((60, 45), (120, 90)):
+        cam = make_camera(nx=nx, ny=ny)
+        i = np.arange(nx)[None, :].repeat(ny, 0)
+        accel = (i / (nx - 1)) * 20.0 * dt  # 0 .. 20 m/s^2 across the map
+        maps = paraboloid_maps(cam, device, rho, accel)
+        mask = np.ones((ny, nx), np.float32)
+        mask[:4] = 0.0
+        maps.mask.assign(wp.array(mask, device=device))
+        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, cam, dt, (2.0, 15.0),
+                                            (0.0, 8.0), maps.candidate)
+        c = maps.candidate.numpy()
+        ramp_a = smoothstep(accel / dt, 2.0, 15.0)
+        assert np.all(c[:4] == 0.0) and np.all(c[:, accel[0] / dt <= 2.0] == 0.0)
+        centre = (ny // 2, slice(nx // 2 - 3, nx // 2 + 3))
+        np.testing.assert_allclose(c[centre] / ramp_a[centre], smoothstep(1.0 / rho, 0.0, 8.0), atol=0.04)
+        assert np.all((c >= 0.0) & (c <= 1.0))
 
 
 def test_disc_area_within_two_percent(device):
@@ -174,8 +200,8 @@ def uniform_fields(grid, device, u=(0.0, 0.0, 0.0), fluid_below=None):
 
 
 def foam_config(**kw):
-    base = dict(enabled=True, every_step=False, gamma=1e-4, beta=0.1, weber_scale=1.0,
-                max_per_triangle=16, max_particles=4096, lifetime=(0.2, 0.4))
+    base = dict(enabled=True, every_step=False, rate=1.0e6, acceleration=(2.0, 15.0), curvature=(3.0, 20.0),
+                weber=(25.0, 400.0), max_particles=4096, lifetime=(0.2, 0.4))
     base.update(kw)
     return SimpleNamespace(**base)
 
@@ -193,13 +219,6 @@ def set_triangles(system, tris, device):
     t.tri_count.assign(wp.array([n], dtype=wp.int32, device=device))
 
 
-def weber_s(tris, speed, scale=1.0):
-    e1, e2 = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
-    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    we = foam_emit.WATER_DENSITY * speed**2 * np.sqrt(2.0 * area) / foam_emit.SURFACE_TENSION
-    return scale * we / foam_emit.WEBER_REFERENCE
-
-
 def right_triangles(n, leg, z=0.5, x0=0.1, y0=0.6):
     tris = np.zeros((n, 3, 3), np.float32)
     for k in range(n):
@@ -208,44 +227,106 @@ def right_triangles(n, leg, z=0.5, x0=0.1, y0=0.6):
     return tris
 
 
-def test_weber_counts_match_numpy(device):
+def expected_counts(cam, tris, speed, rate, elapsed, weight=1.0, weber=(25.0, 400.0)):
+    """E_t of kernels/foam_emit.py in NumPy: rate * apparent area * C* * ramp(We) * elapsed."""
+    e1, e2 = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    centroid = tris.mean(axis=1)
+    ray = centroid - cam.position
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    area = 0.5 * np.abs(np.einsum("ij,ij->i", np.cross(e1, e2), ray))
+    we = foam_emit.WATER_DENSITY * speed**2 * foam_emit.WEBER_LENGTH / foam_emit.SURFACE_TENSION
+    return rate * area * weight * smoothstep(we, *weber) * elapsed
+
+
+def count(system, fields, candidate, rate, elapsed, frame, device):
+    t = system.triangles
+    foam_emit.emission_counts(t.tri_xy, t.tri_world, t.tri_count, candidate, system.camera.spacing,
+                              system.camera.position, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
+                              GRID.dx, rate, elapsed, (25.0, 400.0), 3, frame, t.tri_expected, t.tri_emit)
+    return t.tri_expected.numpy().copy(), t.tri_emit.numpy().copy()
+
+
+def test_emission_counts_match_numpy(device):
     cam = make_camera()
-    cfg = foam_config(max_per_triangle=5)
-    system = FoamSystem(cfg, GRID, cam, seed=3, device=device)
-    speed = 1.7
+    system = FoamSystem(foam_config(), GRID, cam, seed=3, device=device)
+    speed = 1.2
     fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0))
     legs = np.array([0.001, 0.002, 0.004, 0.007, 0.01, 0.02, 0.05], np.float32)
     tris = np.concatenate([right_triangles(1, leg, x0=0.1 + 0.1 * k) for k, leg in enumerate(legs)])
     set_triangles(system, tris, device)
-    t = system.triangles
-    foam_emit.weber_counts(t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
-                           GRID.dx, 1.0, 5, 3, 0, t.tri_emit)
-    n = t.tri_emit.numpy()
-    s = weber_s(tris, speed)
-    lo = np.minimum(np.floor(s * (1 - 1e-5)), 5)
-    hi = np.minimum(np.floor(s * (1 + 1e-5)) + 1, 5)
-    assert np.all(n[: len(legs)] >= lo) and np.all(n[: len(legs)] <= hi)
-    assert np.all(n[len(legs):] == 0)
-    assert n[len(legs) - 1] == 5  # capped
-    # stochastic rounding is unbiased: many equal triangles average to s
+    nx, ny = cam.nodes
+    weight = 0.37
+    candidate = wp.array(np.full((ny, nx), weight, np.float32), device=device)  # C* sampled anywhere: 0.37
+    rate, elapsed = 2.0e5, 1.0 / 30.0
+    e, n = count(system, fields, candidate, rate, elapsed, 0, device)
+    ref = expected_counts(cam, tris, speed, rate, elapsed, weight)
+    np.testing.assert_allclose(e[: len(legs)], ref, rtol=1e-4)
+    assert np.all(n[: len(legs)] >= np.floor(ref * (1 - 1e-4))) and np.all(n[: len(legs)] <= np.floor(ref) + 1)
+    assert np.all(e[len(legs):] == 0.0) and np.all(n[len(legs):] == 0)
+    # the rate is per second: doubling the frame rate halves each emission's expectation
+    e2, _ = count(system, fields, candidate, rate, elapsed / 2.0, 0, device)
+    np.testing.assert_allclose(2.0 * e2[: len(legs)], e[: len(legs)], rtol=1e-5)
+    # slow water (We below the ramp) emits nothing
+    slow = uniform_fields(GRID, device, u=(0.3, 0.0, 0.0))
+    e3, n3 = count(system, slow, candidate, rate, elapsed, 0, device)
+    assert np.all(e3 == 0.0) and np.all(n3 == 0)
+    # stochastic rounding is unbiased: many equal triangles average to E
     many = right_triangles(700, 0.004)
     set_triangles(system, many, device)
-    foam_emit.weber_counts(t.tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
-                           GRID.dx, 0.3, 5, 3, 1, t.tri_emit)
-    s_many = weber_s(many[:1], speed, 0.3)[0]
-    counts = t.tri_emit.numpy()[:700]
+    e4, n4 = count(system, fields, candidate, rate, elapsed, 1, device)
+    s_many = e4[0]
+    counts = n4[:700]
     assert set(np.unique(counts)) <= {int(np.floor(s_many)), int(np.floor(s_many)) + 1}
     frac = s_many - np.floor(s_many)
     assert abs(counts.mean() - s_many) < 4.0 * np.sqrt(frac * (1 - frac) / 700)
 
 
-def emit_once(device, seed=5, frame=0, max_particles=4096, n_tri=60, leg=0.01, speed=1.0):
+def test_expected_total_does_not_change_with_screen_resolution(device):
+    """A candidate disc of world radius 0.2 m on the plane z = 0.5 facing the camera: the
+    expected count summed over the triangles is rate * pi r^2 * dt at 40x30 and 160x120 maps."""
+    totals = []
+    for nx, ny in ((40, 30), (160, 120)):
+        cam = make_camera(nx=nx, ny=ny)
+        maps = MapState.allocate(nx, ny, device)
+        maps.mask.fill_(1.0)
+        maps.depth_f.fill_(float(cam.depth_scale * 2.0 + cam.depth_offset))
+        x = unproject_nodes(cam, 2.0)
+        disc = np.hypot(x[..., 0] - 0.5, x[..., 1] - 0.5) <= 0.2
+        maps.candidate.assign(wp.array(disc.astype(np.float32), device=device))
+        system = FoamSystem(foam_config(), GRID, cam, seed=1, device=device)
+        system.triangulate(maps.candidate)
+        system.lift(maps.depth_f, maps.mask)
+        fields = uniform_fields(GRID, device, u=(3.0, 0.0, 0.0))
+        e, _ = count(system, fields, maps.candidate, 1.0e5, 0.04, 0, device)
+        totals.append(e.sum())
+    ideal = 1.0e5 * np.pi * 0.2**2 * 0.04
+    np.testing.assert_allclose(totals, ideal, rtol=0.08)
+    assert abs(totals[0] - totals[1]) <= 0.08 * ideal
+
+
+def unproject_nodes(cam, w):
+    """World points of every node at view depth ``w`` (Ny, Nx, 3)."""
+    nx, ny = cam.nodes
+    z = cam.depth_scale * w + cam.depth_offset
+    out = np.zeros((ny, nx, 3))
+    for j in range(ny):
+        for i in range(nx):
+            out[j, i] = np_unproject(cam.Q, cam.width, cam.height, i * cam.spacing, j * cam.spacing, z)
+    return out
+
+
+def full_candidate(cam, device):
+    nx, ny = cam.nodes
+    return wp.array(np.ones((ny, nx), np.float32), device=device)
+
+
+def emit_once(device, seed=5, frame=0, max_particles=4096, n_tri=60, leg=0.01, speed=2.0):
     cam = make_camera()
     system = FoamSystem(foam_config(max_particles=max_particles), GRID, cam, seed=seed, device=device)
     fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0), fluid_below=0.5)
     tris = right_triangles(n_tri, leg)
     set_triangles(system, tris, device)
-    system.emit_on_triangles(fields, frame)
+    system.emit_on_triangles(fields, full_candidate(cam, device), frame, 0.04)
     return system, fields, tris
 
 
@@ -265,8 +346,9 @@ def test_emit_from_maps_puts_foam_on_the_surface(device):
     maps.accel_f.assign(wp.array(np.where(disc, 0.5, 1e-5).astype(np.float32), device=device))
     maps.curvature.assign(wp.array(np.where(disc | (i < 10), 1.0, 0.0).astype(np.float32), device=device))
     fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.6)
-    system = FoamSystem(foam_config(weber_scale=20.0), GRID, cam, seed=1, device=device)
-    system.emit(maps, fields, frame=3)
+    # step ramps: D*/dt above 1 m/s^2 passes (the disc), any curvature passes (the plane's is 0)
+    system = FoamSystem(foam_config(acceleration=(1.0, 1.0), curvature=(-1.0, -1.0)), GRID, cam, seed=1, device=device)
+    system.emit(maps, fields, frame=3, elapsed=0.04, accel_dt=0.1)
     np.testing.assert_array_equal(maps.candidate.numpy(), disc.astype(np.float32))
     stats = system.frame_stats()
     assert stats["foam_triangles"] == np_ms_reference(disc.astype(np.float32))[1].sum()
@@ -298,7 +380,7 @@ def test_emission_positions_ids_and_lifetimes(device):
     np.testing.assert_array_equal(out["ids"], np.arange(n))
     lifetime = system.foam.foam_lifetime.numpy()[:n]
     assert np.all(lifetime >= 0.2) and np.all(lifetime <= 0.4)
-    np.testing.assert_allclose(out["velocities"], np.tile([1.0, 0.0, 0.0], (n, 1)), atol=1e-6)
+    np.testing.assert_allclose(out["velocities"], np.tile([2.0, 0.0, 0.0], (n, 1)), atol=1e-6)
     np.testing.assert_array_equal(out["kinds"], 0)  # y = 0.6 over fluid below 0.5: air, no fluid neighbour
 
 
@@ -322,7 +404,7 @@ def test_counts_never_exceed_capacity(device):
     assert s1["foam_requested"] > 50
     assert s1["foam_count"] == 50 and s1["foam_emitted"] == 50
     assert s1["foam_dropped_total"] == s1["foam_requested"] - 50 > 0
-    system.emit_on_triangles(fields, 1)
+    system.emit_on_triangles(fields, full_candidate(system.camera, device), 1, 0.04)
     s2 = system.frame_stats()
     assert s2["foam_count"] == 50 and s2["foam_emitted"] == 0
     assert s2["foam_dropped_total"] == s1["foam_dropped_total"] + s2["foam_requested"]
@@ -484,7 +566,8 @@ def test_emit_and_advance_replay_from_a_cuda_graph(device):
     """A frame's foam work (emission, then two steps) captured once and replayed equals the same
     calls made directly, bit for bit (on the CPU both run directly)."""
     cam = make_camera()
-    fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.5)
+    fields = uniform_fields(GRID, device, u=(2.0, 0.0, 0.0), fluid_below=0.5)
+    candidate = full_candidate(cam, device)
     tris = right_triangles(60, 0.01)
     systems = []
     for _ in range(2):
@@ -494,7 +577,7 @@ def test_emit_and_advance_replay_from_a_cuda_graph(device):
     direct, captured = systems
 
     def frame(s):
-        s.emit_on_triangles(fields, 7)
+        s.emit_on_triangles(fields, candidate, 7, 0.04)
         s.advance(0.05, fields, None, None)
         s.advance(0.05, fields, None, None)
 
@@ -519,7 +602,8 @@ def test_live_count_launches_match_capacity_launches(device):
     """On the CPU the foam kernels launch over the live particles and triangles; launching over
     the whole capacities (what CUDA does, for graphs) gives the same foam, bit for bit."""
     cam = make_camera()
-    fields = uniform_fields(GRID, device, u=(1.0, 0.0, 0.0), fluid_below=0.5)
+    fields = uniform_fields(GRID, device, u=(2.0, 0.0, 0.0), fluid_below=0.5)
+    candidate = full_candidate(cam, device)
     tris = right_triangles(60, 0.01)
     systems = []
     for full in (False, True):
@@ -531,10 +615,23 @@ def test_live_count_launches_match_capacity_launches(device):
     for frame in range(6):
         for s in systems:
             if frame < 3:
-                s.emit_on_triangles(fields, frame)
+                s.emit_on_triangles(fields, candidate, frame, 0.04)
             s.advance(0.1, fields, None, None)
         a, b = (s.host_arrays() for s in systems)
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
         assert systems[0].frame_stats() == systems[1].frame_stats()
     assert systems[0].frame_stats()["foam_expired_total"] > 0  # compaction ran with particles dying
+
+
+def test_defaults_rest_emits_nothing_and_fps_does_not_change_the_total(device):
+    """The foam defaults on real scenes at tiny size (benchmarks/foam_defaults.py has the full
+    table): still water emits no foam; a dam break emits foam, the same total at 24 and 48 fps."""
+    from benchmarks.foam_defaults import DAM, TANK, run_case
+
+    rest = run_case(TANK, ["domain.resolution=12", "screen.resolution=[60, 45]"], device, seconds=0.2)
+    assert rest["emitted"] == 0 and rest["water"] > 0
+    tiny = ["domain.resolution=16", "screen.resolution=[100, 75]", "time.dt=0.0208333333"]
+    a, b = (run_case(DAM, tiny + [f"time.fps={fps}"], device, seconds=0.5) for fps in (24, 48))
+    assert a["emitted"] > 0.005 * a["water"]
+    assert abs(a["emitted"] - b["emitted"]) <= 0.25 * min(a["emitted"], b["emitted"])

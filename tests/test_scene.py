@@ -30,8 +30,8 @@ forces: []
 camera:  {position: [0.75, 1.6, 2.6], look_at: [0.75, 0.2, 0.5], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen:  {resolution: [400, 300], spacing: 2.0, particle_radius: null,
           filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam:    {enabled: true, every_step: false, gamma: 1.0e-4, beta: 0.1, weber_scale: 1.0,
-          max_per_triangle: 16, max_particles: 2000000, lifetime: [1.5, 3.0]}
+foam:    {enabled: true, every_step: false, rate: 1.0e6, acceleration: [2.0, 15.0], curvature: [3.0, 20.0],
+          weber: [25.0, 400.0], max_particles: 2000000, lifetime: [1.5, 3.0]}
 denoiser: {kind: network, checkpoint: default}
 output:  {dir: out/two_boxes, usd: true, maps: false, preview: false, checkpoint_every: 0}
 """
@@ -166,10 +166,10 @@ def test_non_finite_rejected(tmp_path, value):
     ("screen.filter.eta=-1", "screen.filter.eta"),
     ("screen.filter.max_size=1", "screen.filter.max_size"),
     ("screen.filter.max_size=8", "screen.filter.max_size"),
-    ("foam.gamma=-1", "foam.gamma"),
-    ("foam.beta=-1", "foam.beta"),
-    ("foam.weber_scale=-1", "foam.weber_scale"),
-    ("foam.max_per_triangle=-1", "foam.max_per_triangle"),
+    ("foam.rate=-1", "foam.rate"),
+    ("foam.acceleration=[-1, 2]", "foam.acceleration[0]"),
+    ("foam.curvature=[5, 2]", "foam.curvature"),
+    ("foam.weber=[1]", "foam.weber"),
     ("foam.max_particles=-1", "foam.max_particles"),
     ("foam.lifetime=[2, 1]", "foam.lifetime"),
     ("foam.lifetime=[0, 1]", "foam.lifetime[0]"),
@@ -184,8 +184,8 @@ def test_out_of_range(tmp_path, override, key):
 
 
 def test_all_problems_are_listed(tmp_path):
-    err = error_of(write(tmp_path, MINIMAL), ["time.frames=0", "foam.beta=-1"])
-    assert [k for k, _ in err.problems] == ["time.frames", "foam.beta"]
+    err = error_of(write(tmp_path, MINIMAL), ["time.frames=0", "foam.rate=-1"])
+    assert [k for k, _ in err.problems] == ["time.frames", "foam.rate"]
     assert len(str(err).splitlines()) == 2
 
 

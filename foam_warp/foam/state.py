@@ -57,7 +57,8 @@ class TriangleState:
     tri_xy: (tri_capacity, 3) vec2, vertices in pixels (node (i, j) at (i*h, j*h)), counter-clockwise
     tri_world: (tri_capacity, 3) vec3, the same vertices in world space, m
     tri_count: (1,) int32, triangles of the last emission, on the device
-    tri_emit: (tri_capacity,) int32, foam particles per triangle (0 past tri_count)
+    tri_expected: (tri_capacity,) float, expected foam particles per triangle E_t (0 past tri_count)
+    tri_emit: (tri_capacity,) int32, foam particles per triangle n_t (0 past tri_count)
     tri_offset: (tri_capacity,) int32, exclusive scan of tri_emit
     cell_tris: ((Ny-1)(Nx-1),) int32, triangles per lattice cell
     cell_offset: ((Ny-1)(Nx-1),) int32, exclusive scan of cell_tris
@@ -67,6 +68,7 @@ class TriangleState:
     tri_xy: wp.array
     tri_world: wp.array
     tri_count: wp.array
+    tri_expected: wp.array
     tri_emit: wp.array
     tri_offset: wp.array
     cell_tris: wp.array
@@ -81,6 +83,7 @@ class TriangleState:
             tri_xy=wp.zeros((cap, 3), dtype=wp.vec2, device=device),
             tri_world=wp.zeros((cap, 3), dtype=wp.vec3, device=device),
             tri_count=wp.zeros(1, dtype=wp.int32, device=device),
+            tri_expected=wp.zeros(cap, dtype=float, device=device),
             tri_emit=wp.zeros(cap, dtype=wp.int32, device=device),
             tri_offset=wp.zeros(cap, dtype=wp.int32, device=device),
             cell_tris=wp.zeros(cells, dtype=wp.int32, device=device),

@@ -1,8 +1,9 @@
 """The foam stage of the frame loop (DESIGN.md section 1, steps 8-12; Kim & Kim 2022, Eq 9-12).
 
-``emit`` turns the denoised screen maps into foam particles: candidates C* (Eq 12), marching
-squares over C*, 3D triangles (Eq 9-10), Weber-number emission (kernels/foam_emit.py gives the
-formula). ``advance`` moves the foam with the water's grid velocity as spray, surface foam or
+``emit`` turns the denoised screen maps into foam particles: candidate weights C* (Eq 12 as
+physical ramps, kernels/marching_squares.py), marching squares over C* > 0, 3D triangles
+(Eq 9-10), emission at a rate per m^2 and second weighted by C* and the Weber number
+(kernels/foam_emit.py gives the formula). ``advance`` moves the foam with the water's grid velocity as spray, surface foam or
 bubbles, pushes it out of solids, ages, expires and compacts it (kernels/foam_advect.py). Both
 run on the device with no host readback and, on CUDA, fixed launch sizes (the capacities), so
 they can be captured in a graph; ``frame_stats`` and ``host_arrays`` are the once-per-frame
@@ -34,8 +35,8 @@ def _head(a, n: int):
 class FoamSystem:
     """Foam particles born from the screen maps and advected in 3D.
 
-    ``config`` is the scene's FoamConfig (read: enabled, gamma, beta, weber_scale,
-    max_per_triangle, max_particles, lifetime [min, max]); ``grid`` the simulation Grid;
+    ``config`` is the scene's FoamConfig (read: enabled, rate, acceleration, curvature, weber,
+    max_particles, lifetime [min, max]); ``grid`` the simulation Grid;
     ``camera`` the screen Camera (width, height in pixels, nodes (Nx, Ny), spacing h, Q_wp);
     ``seed`` the scene seed; ``gravity`` (m/s^2) drives spray and sets the bubbles' up direction.
     All device memory is allocated here: ``max_particles`` foam particles (twice, for compaction)
@@ -61,10 +62,10 @@ class FoamSystem:
         self.seed = int(seed)
         self.device = wp.get_device(device)
         self.enabled = bool(getattr(config, "enabled", True))
-        self.gamma = float(config.gamma)
-        self.beta = float(config.beta)
-        self.weber_scale = float(config.weber_scale)
-        self.max_per_triangle = int(config.max_per_triangle)
+        self.rate = float(config.rate)
+        self.acceleration = tuple(float(a) for a in config.acceleration)
+        self.curvature = tuple(float(k) for k in config.curvature)
+        self.weber = tuple(float(w) for w in config.weber)
         self.lifetime = (float(config.lifetime[0]), float(config.lifetime[1]))
         self.gravity = tuple(float(g) for g in gravity)
         self.air_drag = float(air_drag)
@@ -82,18 +83,36 @@ class FoamSystem:
         self.expired_total = wp.zeros(1, dtype=wp.int64, device=self.device)
         self._stats = wp.zeros(len(foam_advect.STATS_KEYS), dtype=wp.int64, device=self.device)
 
-    def emit(self, maps, fields, frame: int) -> None:
-        """Steps 8-11: C* from the maps, triangles, 3D triangles, new foam particles."""
+    def emit(self, maps, fields, frame: int, elapsed: float, accel_dt: float, solids=None, sim_time=None) -> None:
+        """Steps 8-11: C* from the maps, triangles, 3D triangles, new foam particles, then every
+        foam particle pushed out of ``solids`` (a SolidSet, or None) at the device clock
+        ``sim_time``: a triangle of the depth map can pass through a solid, and the frame is
+        written right after, so fresh foam must not start inside one.
+
+        ``frame``: the emission's key in the random streams (distinct per emission); ``elapsed``:
+        seconds since the last emission (what the rate is multiplied by); ``accel_dt``: the step
+        length (s) the maps' D was measured over."""
         if not self.enabled:
             return
-        self.find_candidates(maps)
+        self.find_candidates(maps, accel_dt)
         self.triangulate(maps.candidate)
         self.lift(maps.depth_f, maps.mask)
-        self.emit_on_triangles(fields, frame)
+        self.emit_on_triangles(fields, maps.candidate, frame, elapsed)
+        if solids is not None:
+            self.push_out(solids, sim_time)
 
-    def find_candidates(self, maps) -> None:
-        """C* = M and D* > gamma and F* > beta (Eq 12) into ``maps.candidate``."""
-        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.curvature, self.gamma, self.beta, maps.candidate)
+    def push_out(self, solids, sim_time) -> None:
+        """Live foam out of every solid (the water's ``SolidSet.push_out``: at the solid's surface,
+        no velocity into it relative to the solid, so spray landing on a solid slides along it)."""
+        f = self.foam
+        n = self._launch_size(f.foam_count, f.foam_x.shape[0])
+        solids.push_out(sim_time, _head(f.foam_x, n), _head(f.foam_v, n), f.foam_count)
+
+    def find_candidates(self, maps, accel_dt: float) -> None:
+        """C* = M ramp(D*/accel_dt) ramp(k) (Eq 12, k the curvature of Z* at a crest's scale) into
+        ``maps.candidate``."""
+        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, self.camera,
+                                            accel_dt, self.acceleration, self.curvature, maps.candidate)
 
     def triangulate(self, candidate) -> None:
         """Marching squares over C* into ``triangles.tri_xy`` / ``tri_count``."""
@@ -119,16 +138,18 @@ class FoamSystem:
             float(self.camera.width), float(self.camera.height), _head(t.tri_world, n),
         )
 
-    def emit_on_triangles(self, fields, frame: int) -> None:
-        """Weber-number counts per world triangle, then the new particles (capped by capacity)."""
+    def emit_on_triangles(self, fields, candidate, frame: int, elapsed: float) -> None:
+        """Counts per world triangle from the rate over ``elapsed`` s, weighted by ``candidate``
+        (C*) and the Weber number, then the new particles (capped by capacity)."""
         t = self.triangles
         f = self.foam
         g = self.grid
         n = self._launch_size(t.tri_count, t.tri_world.shape[0])
         tri_world, tri_emit, tri_offset = _head(t.tri_world, n), _head(t.tri_emit, n), _head(t.tri_offset, n)
-        foam_emit.weber_counts(
-            tri_world, t.tri_count, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx,
-            self.weber_scale, self.max_per_triangle, self.seed, frame, tri_emit,
+        foam_emit.emission_counts(
+            _head(t.tri_xy, n), tri_world, t.tri_count, candidate, float(self.camera.spacing),
+            self.camera.position, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx, self.rate, elapsed, self.weber,
+            self.seed, frame, _head(t.tri_expected, n), tri_emit,
         )
         foam_emit.write_foam(
             tri_world, tri_emit, tri_offset, fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
@@ -153,7 +174,7 @@ class FoamSystem:
             _head(self._alive, n),
         )
         if solids is not None:
-            solids.push_out(sim_time, x, v, f.foam_count)
+            self.push_out(solids, sim_time)
         foam_advect.compact_foam(
             _head(self._alive, n), _head(self._slot, n), tuple(_head(a, n) for a in f.particle_arrays()),
             tuple(_head(a, n) for a in self._scratch), f.foam_count, self.expired_total,

@@ -397,23 +397,29 @@ class ScreenConfig(_Model):
     filter: FilterConfig = Field(default_factory=FilterConfig, description="adaptive filter parameters")
 
 
+_Ramp = Annotated[tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]], _fixed_list(2, "numbers")]
+
+
 class FoamConfig(_Model):
-    """Foam emission (Eq 12, Weber number) and foam particle dynamics."""
+    """Foam emission (Eq 12 and the Weber number as smooth ramps, a rate per area and time) and
+    foam particle dynamics. The defaults need no per-scene tuning (README, "Foam")."""
 
     enabled: bool = Field(True, description="simulate foam")
     every_step: bool = Field(False, description="build maps and emit foam every step instead of every frame")
-    gamma: float = Field(1e-4, ge=0, description="acceleration threshold of candidate regions (Eq 12)")
-    beta: float = Field(0.1, ge=0, description="curvature threshold of candidate regions (Eq 12)")
-    weber_scale: float = Field(1.0, ge=0, description="foam particles per triangle per unit Weber number")
-    max_per_triangle: int = Field(16, ge=0, description="cap on foam particles emitted by one triangle")
+    rate: float = Field(1.0e6, ge=0, description="foam particles per m^2 of candidate surface per second at full weight")
+    acceleration: _Ramp = Field((2.0, 15.0), description="[lower, upper] ramp of the acceleration D*/dt (m/s^2, Eq 12)")
+    curvature: _Ramp = Field((3.0, 20.0), description="[lower, upper] ramp of the mean curvature of Z* over 5 cm (1/m, Eq 12)")
+    weber: _Ramp = Field((25.0, 400.0), description="[lower, upper] ramp of the Weber number rho |u|^2 (1 cm) / sigma")
     max_particles: int = Field(2_000_000, ge=0, description="foam capacity; emission beyond it is dropped and counted")
     lifetime: Annotated[tuple[Positive, Positive], _fixed_list(2, "numbers")] = Field(
         (1.5, 3.0), description="[min, max] lifetime (s); each particle draws one uniformly")
 
     @model_validator(mode="after")
     def _ordered(self):
-        if self.lifetime[0] > self.lifetime[1]:
-            raise InvalidAt(("lifetime",), f"min must be <= max (got {list(self.lifetime)})")
+        for key in ("acceleration", "curvature", "weber", "lifetime"):
+            lo, hi = getattr(self, key)
+            if lo > hi:
+                raise InvalidAt((key,), f"lower must be <= upper (got {[lo, hi]})")
         return self
 
 

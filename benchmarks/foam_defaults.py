@@ -1,0 +1,141 @@
+"""Do the foam defaults need tuning? The figures of issue 11 point 2, measured on small scenes.
+
+``python -m benchmarks.foam_defaults [--device cpu] [--out benchmarks/results/foam_defaults.json]``
+runs, with every ``foam`` key at its default (FoamConfig):
+
+- ``rest``: scenes/tank_rest.yaml with foam on: still water must emit no foam;
+- ``slosh``: the same tank with a 2 cm step in its surface (speeds under 0.35 m/s): foam under
+  0.2% of the water particle count;
+- ``dam_break``: scenes/dam_break.yaml: peak foam between 1% and 150% of the water count and
+  below ``foam.max_particles``;
+- grid resolution 32 / 48 / 64 (foam emitted in total within 30% of each other), 24 / 48 fps at
+  the same water step (within 25%), screens 200x150 / 400x300 (within 25%), all on the dam break.
+
+Each run covers ``SECONDS`` of simulated time. The JSON holds every case's figures and the
+checks; the markdown table beside it (same name, ``.md``) is what README and the closing note
+quote. A check that fails is reported, not raised: the table is the evidence either way.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SECONDS = 0.6
+DAM = ROOT / "scenes" / "dam_break.yaml"
+TANK = ROOT / "scenes" / "tank_rest.yaml"
+SLOSH = [
+    "fluid.blocks=[{shape: box, lower: [0, 0, 0], upper: [0.5, 0.3, 0.5]},"
+    " {shape: box, lower: [0, 0.3, 0], upper: [0.25, 0.32, 0.5]}]",
+]
+
+
+def run_case(path: Path, overrides: list[str], device: str, seconds: float = SECONDS) -> dict:
+    """Runs ``path`` with ``overrides`` for ``seconds`` of simulated time, writing nothing.
+
+    Returns water (particle count), peak_foam, emitted (foam emitted in total), max_speed (m/s,
+    the fastest water particle over the run), frames, max_particles and wall_s."""
+    from foam_warp.scene.loader import load_scene
+    from foam_warp.simulation import Simulation
+
+    probe = load_scene(path, overrides + ["foam.enabled=true"])
+    frames = max(1, int(round(seconds * probe.time.fps)))
+    scene = load_scene(path, overrides + ["foam.enabled=true", f"time.frames={frames}"])
+    sim = Simulation(scene, path, device=device, write_outputs=False)
+    t0 = time.perf_counter()
+    peak, max_speed, record = 0, 0.0, None
+    for record in sim.frames():
+        peak = max(peak, record["foam"]["foam_count"])
+        n = record["particles"]
+        v = sim.solver.water.particle_v.numpy()[:n]
+        max_speed = max(max_speed, float(np.linalg.norm(v, axis=1).max()) if n else 0.0)
+    return {
+        "water": int(record["particles"]), "peak_foam": int(peak),
+        "emitted": int(record["foam"]["foam_emitted_total"]), "dropped": int(record["foam"]["foam_dropped_total"]),
+        "max_speed": max_speed, "frames": frames, "seconds": frames / scene.time.fps,
+        "max_particles": int(scene.foam.max_particles), "wall_s": time.perf_counter() - t0,
+    }
+
+
+CASES = {
+    "rest": (TANK, []),
+    "slosh": (TANK, SLOSH),
+    "dam_break": (DAM, []),
+    "grid_48": (DAM, ["domain.resolution=48"]),
+    "grid_64": (DAM, ["domain.resolution=64"]),
+    "fps_24": (DAM, ["time.fps=24", "time.dt=0.0208333333"]),
+    "fps_48": (DAM, ["time.fps=48", "time.dt=0.0208333333"]),
+    "screen_400": (DAM, ["screen.resolution=[400, 300]"]),
+}
+"""name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
+
+
+def spread(values) -> float:
+    """(max - min) / min of positive totals: how far apart they are, relative to the smallest."""
+    values = [float(v) for v in values]
+    lo = min(values)
+    return float("inf") if lo <= 0 else (max(values) - lo) / lo
+
+
+def checks(r: dict) -> list[dict]:
+    """The issue's targets over the case results ``r``: name, figure, target, pass."""
+    dam = r["dam_break"]
+    out = [
+        ("tank at rest: foam emitted", r["rest"]["emitted"], "0", r["rest"]["emitted"] == 0),
+        ("slosh: max water speed (m/s)", r["slosh"]["max_speed"], "< 0.35", r["slosh"]["max_speed"] < 0.35),
+        ("slosh: peak foam / water", r["slosh"]["peak_foam"] / r["slosh"]["water"], "< 0.2%",
+         r["slosh"]["peak_foam"] < 0.002 * r["slosh"]["water"]),
+        ("dam break: peak foam / water", dam["peak_foam"] / dam["water"], "1% .. 150%",
+         0.01 <= dam["peak_foam"] / dam["water"] <= 1.5),
+        ("dam break: peak foam / max_particles", dam["peak_foam"] / dam["max_particles"], "< 1",
+         dam["peak_foam"] < dam["max_particles"]),
+    ]
+    for name, keys, tol in (("grid 32/48/64", ("dam_break", "grid_48", "grid_64"), 0.30),
+                            ("fps 24/48", ("fps_24", "fps_48"), 0.25),
+                            ("screen 200x150/400x300", ("dam_break", "screen_400"), 0.25)):
+        s = spread([r[k]["emitted"] for k in keys])
+        out.append((f"{name}: spread of foam emitted", s, f"<= {tol:.0%}", s <= tol))
+    return [{"check": c, "value": v, "target": t, "pass": bool(p), "percent": "%" in t} for c, v, t, p in out]
+
+
+def markdown(results: dict, table: list[dict], device: str) -> str:
+    lines = [f"# Foam defaults ({device}, {SECONDS} s of simulated time per case)", "",
+             "| case | water particles | peak foam | foam emitted | max water speed (m/s) | frames | wall (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        lines.append(f"| {name} | {r['water']} | {r['peak_foam']} | {r['emitted']} | {r['max_speed']:.2f} "
+                     f"| {r['frames']} | {r['wall_s']:.1f} |")
+    lines += ["", "| check | value | target | pass |", "|---|---|---|---|"]
+    for c in table:
+        v = c["value"]
+        shown = f"{v:.2%}" if c["percent"] else f"{v:.3g}"
+        lines.append(f"| {c['check']} | {shown} | {c['target']} | {'yes' if c['pass'] else 'NO'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "foam_defaults.json"))
+    p.add_argument("--cases", default=",".join(CASES), help="comma-separated case names (default: all)")
+    args = p.parse_args(argv)
+    from foam_warp.io.atomic import atomic_write_json, atomic_write_text
+
+    results = {}
+    for name in args.cases.split(","):
+        path, overrides = CASES[name]
+        results[name] = run_case(path, overrides, args.device)
+        print(name, results[name], flush=True)
+    table = checks(results) if set(results) == set(CASES) else []
+    out = Path(args.out)
+    atomic_write_json(out, {"device": args.device, "seconds": SECONDS, "cases": results, "checks": table})
+    atomic_write_text(out.with_suffix(".md"), markdown(results, table, args.device))
+    print(markdown(results, table, args.device))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
