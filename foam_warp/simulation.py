@@ -213,11 +213,14 @@ class Simulation:
         exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.camera.P)
         if self.scene.output.preview:
             mask = ch["M"] > 0
-            d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", ch["Dstar"], mask, 0.0, max(d_hi, 1e-6))
+            accel = ch["Dstar"] / self.step_dt  # the acceleration the foam criterion reads
+            d_hi = float(np.percentile(accel[mask], 99)) if mask.any() else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", accel, mask, 0.0, max(d_hi, 1e-6),
+                                       "acceleration D*/dt (m/s^2)")
             f = ch["F"][mask]
-            f_hi = float(np.percentile(np.abs(f), 99)) if f.size else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -max(f_hi, 1e-6), max(f_hi, 1e-6))
+            f_hi = max(float(np.percentile(np.abs(f), 99)) if f.size else 1.0, 1e-6)
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -f_hi, f_hi,
+                                       "mean curvature F* (1/m)")
 
     def _write_preview(self, frame: int) -> None:
         from .io.preview import render_preview, write_preview

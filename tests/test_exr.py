@@ -60,16 +60,27 @@ def test_exr_rejects_bad_shapes(tmp_path):
 def test_false_colour_png(tmp_path):
     from PIL import Image
 
-    a = np.linspace(0.0, 1.0, 12 * 16, dtype=np.float32).reshape(12, 16)
+    a = np.linspace(0.0, 1.0, 12 * 160, dtype=np.float32).reshape(12, 160)
     mask = np.ones_like(a)
     mask[0, :] = 0.0  # bottom row uncovered
-    path = exr.write_false_colour_png(tmp_path / "d.png", a, mask, 0.0, 1.0)
+    path = exr.write_false_colour_png(tmp_path / "d.png", a, mask, 0.0, 1.0, "acceleration (m/s^2)")
     img = np.asarray(Image.open(path))
-    assert img.shape == (12, 16, 3) and img.dtype == np.uint8
-    assert np.all(img[-1] == 0)  # the map's row 0 is the image's bottom row, black where uncovered
-    np.testing.assert_array_equal(img[0, -1], np.round(exr.turbo(1.0) * 255).astype(np.uint8))
-    np.testing.assert_array_equal(img[-2, 0], np.round(exr.turbo(a[1, 0]) * 255).astype(np.uint8))
-    assert np.all(img[:-1].reshape(-1, 3).sum(axis=1) > 0)
+    assert img.shape == (12 + exr.BAR_HEIGHT, 160, 3) and img.dtype == np.uint8
+    m, bar = img[:12], img[12:]
+    assert np.all(m[-1] == 0)  # the map's row 0 is the image's bottom row, black where uncovered
+    np.testing.assert_array_equal(m[0, -1], np.round(exr.turbo(1.0) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(m[-2, 0], np.round(exr.turbo(a[1, 0]) * 255).astype(np.uint8))
+    assert np.all(m[:-1].reshape(-1, 3).sum(axis=1) > 0)
+    # the bar: the gradient from vmin to vmax across the width, then white text on black
+    t = (np.arange(160) + 0.5) / 160
+    np.testing.assert_array_equal(bar[5], np.round(exr.turbo(t) * 255).astype(np.uint8))
+    text = bar[14:]
+    assert np.all(text[..., 0] == text[..., 1]) and np.all(text[..., 1] == text[..., 2])  # grey levels only
+    assert (text[..., 0] > 128).sum() > 50
+    # a different label draws different text
+    other = np.asarray(Image.open(exr.write_false_colour_png(tmp_path / "f.png", a, mask, 0.0, 1.0, "curvature (1/m)")))
+    assert not np.array_equal(other[12 + 14:], text)
+    assert np.array_equal(other[:12 + 14], img[:12 + 14])
 
 
 def test_maps_from_a_splat_round_trip(device, tmp_path):

@@ -31,7 +31,7 @@ MAP_UNITS = {
     "Zstar": "as Z, after the filter or denoiser",
     "Dstar": "as D, after the filter or denoiser",
     "F": "1/m: mean curvature of Zstar, > 0 convex towards the camera; 0 where uncovered",
-    "C": "1 foam candidate / 0",
+    "C": "foam candidate weight C* in [0, 1] (Eq 12 ramps); > 0 inside the candidate region",
     "M": "1 covered by water / 0 empty",
 }
 """Units of the map channels, keyed by their EXR channel names."""
@@ -139,12 +139,46 @@ def false_colour(array: np.ndarray, mask: np.ndarray, vmin: float | None = None,
     return np.round(rgb * 255.0).astype(np.uint8)
 
 
-def write_false_colour_png(path, array: np.ndarray, mask: np.ndarray, vmin: float | None = None,
-                           vmax: float | None = None) -> Path:
-    """Writes :func:`false_colour` of a map as a PNG (upright: the map's top row first). Returns the path."""
+BAR_HEIGHT = 34
+"""Rows of the colour bar under a false-colour map: a gradient and a line of text."""
+
+
+def _number(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def colour_bar(width: int, vmin: float, vmax: float, label: str) -> np.ndarray:
+    """RGB uint8 strip (BAR_HEIGHT, width, 3): the Turbo gradient from ``vmin`` (left) to ``vmax``
+    (right) over the full width, then ``vmin``, ``label`` (the quantity and its units) and ``vmax``
+    in white on black, drawn with pillow's built-in font."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    width = int(width)
+    strip = np.zeros((BAR_HEIGHT, width, 3), np.uint8)
+    t = (np.arange(width) + 0.5) / max(width, 1)
+    strip[2:12] = np.round(turbo(t) * 255.0).astype(np.uint8)[None]
+    image = Image.fromarray(strip)
+    draw = ImageDraw.Draw(image)
+    font = ImageFont.load_default(size=11)
+    lo, hi = _number(vmin), _number(vmax)
+    y = 15
+    draw.text((1, y), lo, fill=(255, 255, 255), font=font)
+    hi_w = draw.textlength(hi, font=font)
+    draw.text((width - 1 - hi_w, y), hi, fill=(255, 255, 255), font=font)
+    label_w = draw.textlength(label, font=font)
+    draw.text((max((width - label_w) / 2.0, 0.0), y), label, fill=(255, 255, 255), font=font)
+    return np.asarray(image)
+
+
+def write_false_colour_png(path, array: np.ndarray, mask: np.ndarray, vmin: float, vmax: float,
+                           label: str) -> Path:
+    """Writes :func:`false_colour` of a map as a PNG (upright: the map's top row first, one pixel per
+    node) with :func:`colour_bar` of ``label`` (quantity and units) under it. Returns the path."""
     from PIL import Image
 
-    image = Image.fromarray(np.ascontiguousarray(false_colour(array, mask, vmin, vmax)[::-1]))
+    rgb = false_colour(array, mask, vmin, vmax)[::-1]
+    bar = colour_bar(rgb.shape[1], vmin, vmax, label)
+    image = Image.fromarray(np.ascontiguousarray(np.concatenate([rgb, bar], axis=0)))
     path = Path(path)
     with atomic_write(path, "wb") as f:
         image.save(f, format="PNG")
