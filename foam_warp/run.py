@@ -1,4 +1,5 @@
-"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite]``.
+"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite]
+[--water-from DIR]`` (``--water-from``: foam only, on a cached run's water, foam_warp/foam/rerun.py).
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
 memory and output folders that would be overwritten, then runs the simulation with a
@@ -30,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scene key, e.g. --set domain.resolution=64 --set solids[0].motion.angular_velocity=3")
     parser.add_argument("--overwrite", action="store_true", help="replace the contents of an existing output folder")
+    parser.add_argument("--water-from", metavar="DIR",
+                        help="re-run only the foam on the water of an earlier run's output folder (its USD cache)")
     return parser
 
 
@@ -59,11 +62,18 @@ def _run(args) -> int:
     device = resolve_device(args.device)
     check_memory_fit(scene, device)
     out_dir = Path(scene.output.dir)
-    _check_output_dir(out_dir, args.overwrite)
+    if args.water_from is not None:
+        from .foam.rerun import WaterCache, WaterFromCache
 
-    from .simulation import Simulation
+        cache = WaterCache(args.water_from)
+        cache.check(scene, out_dir)
+        _check_output_dir(out_dir, args.overwrite)
+        sim = WaterFromCache(scene, cache, scene_path=Path(args.scene), device=device, overwrite=args.overwrite)
+    else:
+        _check_output_dir(out_dir, args.overwrite)
+        from .simulation import Simulation
 
-    sim = Simulation(scene, scene_path=Path(args.scene), device=device, overwrite=args.overwrite)
+        sim = Simulation(scene, scene_path=Path(args.scene), device=device, overwrite=args.overwrite)
     from tqdm import tqdm
 
     with tqdm(total=scene.time.frames, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:

@@ -84,6 +84,9 @@ class Simulation:
 
             self.foam = FoamSystem(scene.foam, self.solver.grid, self.camera, scene.seed, self.device,
                                    gravity=scene.fluid.gravity)
+        from .foam.water import FoamWater
+
+        self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids, self.device)
 
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
@@ -92,6 +95,8 @@ class Simulation:
         self.frame_records: list[dict] = []
         self._writer = None
         self._step_index = 0
+        self.manifest_extra: dict = {}
+        """Keys added to run.json's extra section (a re-run names its water cache)."""
 
     def _build_denoiser(self, config):
         if config.kind == "network":
@@ -101,10 +106,13 @@ class Simulation:
         return None
 
     # Algorithm 1, steps 5-11: screen maps, denoising, curvature, foam emission.
-    def _project_and_emit(self, frame: int) -> None:
+    def _project_and_emit(self, key: int, elapsed: float) -> None:
+        """The maps from the water and, with foam, the emission of the ``elapsed`` s since the
+        last one (``key``: the emission's random streams)."""
         water = self.solver.water
+        self.foam_water.update_dv(water.particle_count, self.step_dt)
         with self.clock("splat"):
-            self.screen.project(water.particle_x, water.particle_dv, water.particle_count)
+            self.screen.project(water.particle_x, self.foam_water.dv, water.particle_count)
         with self.clock("denoise"):
             if self.denoiser is not None:
                 self.denoiser(self.screen.maps)
@@ -114,22 +122,34 @@ class Simulation:
             self.screen.curvature()
         if self.foam is not None:
             with self.clock("foam_emit"):
-                # The rate covers the time since the last emission: a step with every_step, else a frame;
-                # each emission keys its own random streams (the step index, else the frame).
-                every_step = self.scene.foam.every_step
-                self.foam.emit(self.screen.maps, self.solver.fields, self._step_index if every_step else frame,
-                               self.step_dt if every_step else self.frame_dt, self.step_dt,
-                               self.solver.solids, self.solver.sim_time)
+                self.foam.emit(self.screen.maps, self.foam_water.fields, key, elapsed, self.step_dt,
+                               self.solver.solids, self.foam_water.clock)
 
-    def _step(self, frame: int) -> None:
-        with self.clock("flip_step"):
-            self.solver.step(self.step_dt)
-        self._step_index += 1
-        if self.foam is not None:
-            if self.scene.foam.every_step:
-                self._project_and_emit(frame)
-            with self.clock("foam_advect"):
-                self.foam.advance(self.step_dt, self.solver.fields, self.solver.solids, self.solver.sim_time)
+    def _foam_interval(self, key: int, steps: int) -> None:
+        """Steps 12 and 5-11 over the last ``steps`` steps, from the water's cached quantities
+        only (foam_warp/foam/water.py): the fields rebuilt from the particles at the interval's
+        end, the foam advected ``steps`` times through them (the solids at each step's end), then
+        the maps and the emission."""
+        fw = self.foam_water
+        with self.clock("foam_field"):
+            fw.rebuild(self.solver.water, self._step_index * self.step_dt)
+        with self.clock("foam_advect"):
+            for k in range(steps):
+                fw.clock.fill_((self._step_index - (steps - 1 - k)) * self.step_dt)
+                self.foam.advance(self.step_dt, fw.fields, self.solver.solids, fw.clock)
+        self._project_and_emit(key, steps * self.step_dt)
+
+    def _advance_water(self) -> None:
+        """The frame's water: ``steps_per_frame`` solver steps (a re-run from a cache loads the
+        frame instead, foam_warp/foam/rerun.py)."""
+        for _ in range(self.steps_per_frame):
+            with self.clock("flip_step"):
+                self.solver.step(self.step_dt)
+            self._step_index += 1
+            self.foam_water.set_accelerations(self.solver.scratch.particle_dv_sum, self.solver.water.particle_count,
+                                              self.step_dt)
+            if self.foam is not None and self.scene.foam.every_step:
+                self._foam_interval(self._step_index, 1)
 
     def advance_frame(self) -> dict:
         """Advances one output frame (``steps_per_frame`` steps) and returns its statistics.
@@ -138,10 +158,11 @@ class Simulation:
         """
         self.frame += 1
         t0 = time.perf_counter()
-        for _ in range(self.steps_per_frame):
-            self._step(self.frame)
-        if self.foam is None or not self.scene.foam.every_step:
-            self._project_and_emit(self.frame)
+        self._advance_water()
+        if self.foam is None:
+            self._project_and_emit(self.frame, self.frame_dt)
+        elif not self.scene.foam.every_step:
+            self._foam_interval(self.frame, self.steps_per_frame)
         wall_ms = (time.perf_counter() - t0) * 1e3
         stats = self.solver.frame_stats()
         record = {
@@ -194,6 +215,7 @@ class Simulation:
                 "positions": water.particle_x.numpy()[:n],
                 "velocities": water.particle_v.numpy()[:n],
                 "ids": water.particle_id.numpy()[:n],
+                "accelerations": self.foam_water.accelerations.numpy()[:n],
             }
             foam_np = self.foam.host_arrays() if self.foam is not None else None
             t = frame * self.frame_dt
@@ -243,7 +265,7 @@ class Simulation:
             extra={"scene_path": str(self.scene_path) if self.scene_path else None,
                    "steps_per_frame": self.steps_per_frame, "step_dt": self.step_dt,
                    "grid": {"shape": list(self.solver.grid.shape), "dx": self.solver.grid.dx},
-                   "complete": done},
+                   "complete": done} | self.manifest_extra,
         )
 
     def solver_summary(self) -> dict:

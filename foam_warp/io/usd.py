@@ -13,7 +13,8 @@ Layout written under ``out_dir`` (DESIGN.md section 5 and the USD traps of secti
     frames/manifest.usda    the clip manifest: which attributes the clips animate
     frames/NNNN.usdc        frame NNNN (zero-padded, = USD time code): time samples at
                             time code NNNN of positions, velocities, ids, protoIndices,
-                            extent (and scales for foam) and each solid's xformOp:transform
+                            extent (and accelerations for the water, scales for foam)
+                            and each solid's xformOp:transform
 
 Why this shape: viewers (usdview/Hydra, Blender's importer) only see prims and the
 prototypes relationship when they are defined in the root or a layer it sublayers, clips
@@ -69,8 +70,9 @@ INSTANCER_ATTRS = (
     ("protoIndices", _T.IntArray),
     ("extent", _T.Float3Array),
 )
+WATER_ATTRS = INSTANCER_ATTRS + (("accelerations", _T.Vector3fArray),)
 FOAM_ATTRS = INSTANCER_ATTRS + (("scales", _T.Float3Array),)
-_ATTR_TYPES = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
+_ATTR_TYPES = dict(WATER_ATTRS + FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 
 
 def frame_file_name(frame: int) -> str:
@@ -282,7 +284,7 @@ class UsdWriter:
                 raise OSError(f"USD could not write {tmp}")
 
     def _define_instancer(self, stage: Usd.Stage, path: Sdf.Path, prototypes: list[tuple[str, float, tuple]],
-                          scales: bool) -> None:
+                          scales: bool, accelerations: bool = False) -> None:
         inst = UsdGeom.PointInstancer.Define(stage, path)
         UsdGeom.Scope.Define(stage, path.AppendChild("Prototypes"))
         targets = []
@@ -300,12 +302,15 @@ class UsdWriter:
         inst.CreateExtentAttr()
         if scales:
             inst.CreateScalesAttr()
+        if accelerations:
+            inst.CreateAccelerationsAttr()
 
     def _topology_stage(self, solids: list[dict]) -> Usd.Stage:
         stage = Usd.Stage.CreateInMemory(f"{self.name}.topology.usda")
         self._set_stage_metadata(stage.GetRootLayer())
         UsdGeom.Xform.Define(stage, WORLD)
-        self._define_instancer(stage, WATER, [("sphere", self.water_radius, WATER_COLOR)], scales=False)
+        self._define_instancer(stage, WATER, [("sphere", self.water_radius, WATER_COLOR)], scales=False,
+                               accelerations=True)
         self._define_instancer(stage, FOAM, [(k, self.foam_radius, FOAM_COLOR) for k in self.foam_kinds],
                                scales=True)
         UsdGeom.Scope.Define(stage, SOLIDS)
@@ -352,7 +357,7 @@ class UsdWriter:
         self._export(layer, self.frames_dir / CLIP_MANIFEST)
 
     def _animated(self) -> list[tuple[Sdf.Path, tuple]]:
-        out = [(WATER, INSTANCER_ATTRS), (FOAM, FOAM_ATTRS)]
+        out = [(WATER, WATER_ATTRS), (FOAM, FOAM_ATTRS)]
         out += [(SOLIDS.AppendChild(n), ((TRANSFORM_OP, _T.Matrix4d),)) for n in self.solid_names]
         return out
 
@@ -384,7 +389,9 @@ class UsdWriter:
     def write_frame(self, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
         """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc`` and relists the root.
 
-        ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64.
+        ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64, and optionally
+        accelerations (N, 3) m/s^2 (the velocity change of the last step over its length: what a
+        foam re-run from the cache needs, foam_warp/foam/water.py).
         ``foam``: positions (M, 3), velocities (M, 3), ids (M,) int64, kinds (M,) int32 indexing
         ``foam_kinds``, scales (M,) or (M, 3) (optional, default 1); ``None`` means no foam
         (empty arrays are written). ``solid_transforms``: one 4x4 world matrix per solid.
@@ -409,7 +416,8 @@ class UsdWriter:
             "ids": Vt.Int64Array.FromNumpy(_vector(water, "ids", n, np.int64, "water")),
             "protoIndices": Vt.IntArray(n),
             "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(pos, self.water_radius)),
-        })
+        } | ({"accelerations": Vt.Vec3fArray.FromNumpy(_points(water, "accelerations", n, "water"))}
+             if "accelerations" in water else {}))
 
         foam = foam if foam is not None else {}
         m = len(np.asarray(foam["positions"])) if "positions" in foam else 0

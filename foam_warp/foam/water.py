@@ -1,0 +1,63 @@
+"""The water as the foam stage sees it: only what the USD cache holds (issue 11 point 4).
+
+Every emission interval (an output frame, or a step with ``foam.every_step``) the foam stage reads
+the water's positions, velocities and accelerations (kernels/foam_water.py) and nothing else of
+the solver: the grid velocity and the cell types it advects and classifies the foam with are
+rebuilt from those particles with the solver's own kernels (P2G and its normalisation, cell
+marking, extrapolation into the air, the solids' boundary faces), at the interval's end time.
+A full run and a re-run from its cache (``--water-from``, foam_warp/foam/rerun.py) therefore
+feed the foam the same arrays, and give the same foam (bit for bit on the CPU).
+"""
+from __future__ import annotations
+
+import warp as wp
+
+from foam_warp.kernels import extrapolate, foam_water, p2g
+from foam_warp.sim.solver import EXTRAPOLATION_LAYERS
+from foam_warp.sim.state import GridState, TransferState
+
+
+class FoamWater:
+    """Rebuilt grid fields and the per-particle accelerations, for ``capacity`` water particles.
+
+    ``fields`` (GridState: face_u/v/w in m/s, cell_type) is what FoamSystem advects and emits
+    with (rebuilt only where there is foam); ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
+    float, m/s) what the splat reads as D; ``clock`` ((1,) float, s) the time the solids are
+    placed at.
+    """
+
+    def __init__(self, grid, capacity: int, solids, device):
+        self.grid = grid
+        self.solids = solids
+        self.device = wp.get_device(device)
+        self.fields = GridState.allocate(grid, self.device)
+        self._scratch = TransferState.allocate(grid, 0, self.device)
+        self.accelerations = wp.zeros(capacity, dtype=wp.vec3, device=self.device)
+        self.dv = wp.zeros(capacity, dtype=float, device=self.device)
+        self.clock = wp.zeros(1, dtype=float, device=self.device)
+
+    def set_accelerations(self, dv_sum, count, step_dt: float) -> None:
+        """From the solver's velocity change over its last step (a full run)."""
+        foam_water.accelerations(dv_sum, count, step_dt, self.accelerations)
+
+    def update_dv(self, count, step_dt: float) -> None:
+        """``dv`` (the maps' D) from ``accelerations`` for the live particles ``[0, count[0])``."""
+        foam_water.speed_change(self.accelerations, count, step_dt, self.dv)
+
+    def rebuild(self, water, t: float) -> None:
+        """Fields from ``water`` (WaterState: particle_x, particle_v, particle_affine,
+        particle_count) with the solids at time ``t`` (s); ``clock`` is left at ``t``."""
+        f, s, g = self.fields, self._scratch, self.grid
+        self.clock.fill_(float(t))
+        p2g.p2g(water.particle_x, water.particle_v, water.particle_affine, water.particle_count, g.lower, g.dx,
+                False, f.face_u, f.face_v, f.face_w, s.face_u_weight, s.face_v_weight, s.face_w_weight,
+                s.face_u_old, s.face_v_old, s.face_w_old)
+        p2g.clear_cells(f.cell_type)
+        self.solids.mark_cells(self.clock, f.cell_type)
+        p2g.mark_fluid(water.particle_x, water.particle_count, g.lower, g.dx, f.cell_type)
+        for axis, c in enumerate("uvw"):
+            extrapolate.extrapolate_velocity(
+                f.cell_type, axis, EXTRAPOLATION_LAYERS, getattr(f, f"face_{c}"),
+                getattr(s, f"face_{c}_tmp"), getattr(s, f"face_{c}_valid_a"), getattr(s, f"face_{c}_valid_b"),
+            )
+        self.solids.set_boundary_faces(self.clock, f.cell_type, f.face_u, f.face_v, f.face_w)

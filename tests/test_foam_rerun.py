@@ -1,0 +1,109 @@
+"""Foam re-run from a water cache (issue 11 point 4): with unchanged settings the re-run's foam
+is the original run's (bit for bit on the CPU), a changed foam key changes it, and caches that
+cannot stand in for the scene are refused with one line and exit code 2."""
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foam_warp import run as cli
+from foam_warp.foam.rerun import WaterCache, WaterFromCache
+from foam_warp.scene.loader import load_scene
+from foam_warp.simulation import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "scenes" / "two_boxes.yaml"
+TINY = ["domain.resolution=16", "screen.resolution=[80, 60]", "time.frames=3", "time.dt=0.0166667",
+        "denoiser.kind=adaptive", "foam.rate=1.0e7", "foam.max_particles=50000",
+        "solids[0].motion.angular_velocity=8", "solids[1].motion.angular_velocity=-8"]  # foam from frame 1
+
+
+def read_frames(out: Path, frames: int, prim: str, attrs=("positions", "ids")) -> list[dict]:
+    from pxr import Sdf
+
+    result = []
+    for f in range(1, frames + 1):
+        layer = Sdf.Layer.FindOrOpen(str(out / "frames" / f"{f:04d}.usdc"))
+        result.append({a: np.asarray(layer.QueryTimeSample(Sdf.Path(f"{prim}.{a}"), f)) for a in attrs})
+    return result
+
+
+@pytest.fixture(scope="module")
+def cached(tmp_path_factory):
+    """A full run of the tiny two_boxes scene on the CPU (the cache the re-runs read)."""
+    out = tmp_path_factory.mktemp("full") / "out"
+    scene = load_scene(SCENE, TINY + [f"output.dir={out}"])
+    Simulation(scene, SCENE, device="cpu").run()
+    return out
+
+
+def rerun(cached, out, device, extra=()):
+    scene = load_scene(SCENE, TINY + [f"output.dir={out}", *extra])
+    cache = WaterCache(cached)
+    cache.check(scene, out)
+    return WaterFromCache(scene, cache, SCENE, device=device).run()
+
+
+def test_rerun_with_unchanged_settings_gives_the_same_foam(cached, tmp_path, device):
+    records = rerun(cached, tmp_path / "re", device)
+    assert [r["frame"] for r in records] == [1, 2, 3]
+    full = read_frames(cached, 3, "/World/Foam")
+    again = read_frames(tmp_path / "re", 3, "/World/Foam")
+    assert sum(len(f["ids"]) for f in full) > 0
+    for a, b in zip(full, again):
+        np.testing.assert_array_equal(a["ids"], b["ids"])
+        if device == "cpu":
+            np.testing.assert_array_equal(a["positions"], b["positions"])
+        else:  # P2G's atomic float sums are order-dependent on CUDA
+            np.testing.assert_allclose(a["positions"], b["positions"], atol=1e-4)
+    water = read_frames(cached, 3, "/World/Water", ("positions", "accelerations"))
+    water_again = read_frames(tmp_path / "re", 3, "/World/Water", ("positions", "accelerations"))
+    for a, b in zip(water, water_again):
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    assert (tmp_path / "re" / "two_boxes.usda").exists() and (tmp_path / "re" / "run.json").exists()
+
+
+def test_rerun_with_a_changed_foam_key_differs(cached, tmp_path):
+    rerun(cached, tmp_path / "re", "cpu", ["foam.rate=2.0e7"])
+    full = read_frames(cached, 3, "/World/Foam")
+    more = read_frames(tmp_path / "re", 3, "/World/Foam")
+    assert len(more[-1]["ids"]) > len(full[-1]["ids"]) > 0
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (["time.fps=24"], "time.fps"),
+    (["domain.resolution=20"], "different scene (domain differ)"),
+    (["foam.every_step=true"], "foam.every_step"),
+    (["time.frames=5"], "lacks frame 4"),
+])
+def test_refusals(cached, tmp_path, capsys, change, fragment):
+    args = [str(SCENE), "--device", "cpu", "--out", str(tmp_path / "x"), "--water-from", str(cached)]
+    for item in TINY + change:
+        args += ["--set", item]
+    assert cli.main(args) == cli.EXIT_USER_ERROR
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and fragment in err[0]
+    assert not (tmp_path / "x").exists()
+
+
+def test_cache_without_accelerations_is_refused_by_the_cli(cached, tmp_path):
+    """A real process: a cache whose frames lack /World/Water.accelerations (an older version's)."""
+    from pxr import Sdf
+
+    old = tmp_path / "old"
+    shutil.copytree(cached, old)
+    layer = Sdf.Layer.FindOrOpen(str(old / "frames" / "0001.usdc"))
+    layer.GetPrimAtPath("/World/Water").RemoveProperty(layer.GetAttributeAtPath("/World/Water.accelerations"))
+    layer.Save()
+    args = [sys.executable, "-m", "foam_warp.run", str(SCENE), "--device", "cpu", "--out", str(tmp_path / "x"),
+            "--water-from", str(old)]
+    for item in TINY:
+        args += ["--set", item]
+    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no water accelerations" in lines[0] and "Traceback" not in p.stderr
