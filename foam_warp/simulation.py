@@ -1,10 +1,12 @@
 """The frame loop of DESIGN.md section 1 (the paper's Algorithm 1) over the stage components.
 
 ``Simulation`` owns the FLIP solver, the screen maps, the denoiser, the foam system and
-the writers. It reads as the algorithm: every step the water moves (steps 1-4) and the
-foam is advected (step 12); every output frame (or every step with ``foam.every_step``)
-the water is projected, denoised, its curvature taken and foam emitted (steps 5-11);
-every output frame the frame is written (step 13).
+the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
+output frame (or every step with ``foam.every_step``) the foam is advected once per step of
+that interval through the grid velocity rebuilt from the water's particles (step 12, from
+what the USD cache holds: foam_warp/foam/water.py), and the water is projected, denoised, its
+curvature taken and foam emitted (steps 5-11); every output frame the frame is written
+(step 13).
 """
 from __future__ import annotations
 
