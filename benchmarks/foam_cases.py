@@ -67,7 +67,6 @@ def _synthetic_maps(camera, device, seed: int = 0) -> MapState:
     maps.mask.fill_(1.0)
     maps.depth_f.assign(wp.array((camera.depth_scale * w + camera.depth_offset).astype(np.float32), device=device))
     maps.accel_f.assign(wp.array(np.where(fast, 0.5, 0.0).astype(np.float32), device=device))
-    maps.curvature.assign(wp.array(np.where(fast, 1.0, 0.0).astype(np.float32), device=device))
     return maps
 
 
