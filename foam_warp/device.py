@@ -3,8 +3,8 @@
 ``check_memory_fit`` runs before anything is allocated, so an oversized grid, particle
 count, foam capacity or map is a clear error naming the scene key to change, never an
 out-of-memory crash. The bytes per cell, particle and map node below are what the solver,
-``ScreenMaps``, ``FoamSystem`` (``FoamState`` twice, ``TriangleState``) and the network
-denoiser really allocate; ``tests/test_memory.py`` measures the allocations of a built
+``FoamWater`` (the foam's view of the water), ``ScreenMaps``, ``FoamSystem`` (``FoamState``
+twice, ``TriangleState``) and the network denoiser really allocate; ``tests/test_memory.py`` measures the allocations of a built
 ``Simulation`` against them.
 """
 from __future__ import annotations
@@ -19,21 +19,25 @@ from .scene.schema import Scene
 __all__ = ["DeviceError", "MemoryEstimate", "resolve_device", "estimate_particles", "estimate_memory",
            "available_memory", "check_memory_fit"]
 
-GRID_BYTES_PER_CELL = 116
-"""Measured 113-117 bytes a cell (32^3 to 96^3): face velocities and their transfer weights,
-previous velocities and extrapolation scratch (GridState, TransferState), the pressure
-system, CG's buffers and the multigrid levels, the int32 cell type."""
-WATER_BYTES_PER_PARTICLE = 84
-"""particle_x, _v (12 bytes each), _affine (36), _dv (4), _id (8) and the step's dv sum (12)."""
+GRID_BYTES_PER_CELL = 128
+"""Measured 125-135 bytes a cell (32x16x16 to 96x48x48, the most on the smallest grid): face
+velocities and their transfer weights, previous velocities and extrapolation scratch
+(GridState, TransferState), P2G's per-cell sort counts and starts (8), the pressure system,
+CG's buffers and the multigrid levels, the int32 cell type, and FoamWater's rebuilt fields
+(a second GridState, 16)."""
+WATER_BYTES_PER_PARTICLE = 176
+"""particle_x, _v (12 bytes each), _affine (36), _dv (4), _id (8), the step's dv sum (12), P2G's
+cell sort (keys and indices 16, the sorted x, v and affine 60) and FoamWater's accelerations
+(12) and speed change (4): measured 176."""
 FOAM_BYTES_PER_PARTICLE = 96
 """foam_x, _v (12 each), _age, _lifetime, _kind (4 each), _id (8), twice (the compaction
 scratch is a second FoamState), plus the alive flag and slot (4 each)."""
 MAP_BYTES_PER_NODE = 64
 """The seven maps (Z, D, M, Z*, D*, F*, C*: 4 bytes each), the 64-bit depth key, the filter's
 two scratch maps, two view-depth maps and the vec3 normal."""
-TRIANGLE_BYTES_PER_NODE = 280
-"""With foam: four triangles per lattice cell of the maps (2D and 3D vertices, count and
-offset: 272 bytes) and the per-cell count and offset (8)."""
+TRIANGLE_BYTES_PER_NODE = 296
+"""With foam: four triangles per lattice cell of the maps (2D and 3D vertices, expected and
+emitted count, offset: 288 bytes) and the per-cell count and offset (8)."""
 NETWORK_BYTES_PER_NODE = 2048
 """The network denoiser's peak working memory: measured 1.8-2.0 KB a node for the compact
 preset in float32 on the CPU (512x384 and 1024x768 maps); bfloat16 on CUDA needs less."""

@@ -3,7 +3,7 @@
 Once per frame, after the frame's kernels and before anything of the frame is written, one
 kernel (``kernels/health.py``) folds the live water and foam particles into four numbers: the
 largest water and foam speeds and a non-finite flag for each (NaN or infinite position or
-velocity). They come back with the frame's statistics. The run stops (:class:`BlowUp`, exit code
+velocity, or water acceleration: the quantity the cache stores for a foam re-run). They come back with the frame's statistics. The run stops (:class:`BlowUp`, exit code
 3 on the command line) when a flag is set or a speed exceeds the **speed bound**
 
     ``SPEED_FACTOR * max(L * fps, MAX_SUBSTEPS * cfl * dx / step_dt, emitter speeds, solid speeds, sqrt(2 |g| L))``
@@ -30,6 +30,8 @@ from .kernels import health as health_kernels
 from .sim.solver import MAX_SUBSTEPS
 
 SPEED_FACTOR = 10.0
+QUANTITIES = {"water": "positions, velocities or accelerations", "foam": "positions or velocities"}
+"""What the non-finite flag of each particle set covers."""
 
 
 class BlowUp(RuntimeError):
@@ -78,9 +80,12 @@ def _solid_speed(solids, frames: int, frame_dt: float, samples: int = 1000) -> f
 class BlowUpGuard:
     """Measures (:meth:`measure`, device only) and checks (:meth:`check`) each frame's health."""
 
-    def __init__(self, scene, solver, foam, frame_dt: float, step_dt: float):
+    def __init__(self, scene, solver, foam, frame_dt: float, step_dt: float, accelerations=None):
+        """``accelerations``: the water's (capacity,) vec3 accelerations (``FoamWater``), checked
+        for non-finite values with the water's positions and velocities; None: not checked."""
         self.solver = solver
         self.foam = foam
+        self.accelerations = accelerations
         self.bound, self.terms = speed_bound(scene, solver, frame_dt, step_dt)
         self.health = wp.zeros(4, dtype=float, device=solver.device)
         self._cap_reported = False
@@ -90,6 +95,8 @@ class BlowUpGuard:
         self.health.zero_()
         w = self.solver.water
         health_kernels.particle_health(w.particle_x, w.particle_v, w.particle_count, 0, self.health)
+        if self.accelerations is not None:
+            health_kernels.nonfinite_flag(self.accelerations, w.particle_count, 1, self.health)
         if self.foam is not None:
             f = self.foam.foam
             health_kernels.particle_health(f.foam_x, f.foam_v, f.foam_count, 2, self.health)
@@ -108,7 +115,7 @@ class BlowUpGuard:
         for kind in ("water", "foam"):
             if record.get(f"{kind}_nonfinite"):
                 raise BlowUp(frame, f"{kind} state",
-                             f"frame {frame}: the {kind} particles' positions or velocities are not finite "
+                             f"frame {frame}: the {kind} particles' {QUANTITIES[kind]} are not finite "
                              "(NaN or infinite); the run stopped, the cache ends at the frame before")
             speed = record.get(f"max_{kind}_speed", 0.0)
             if speed > self.bound:

@@ -1,4 +1,5 @@
-"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite | --resume] [--profile]``.
+"""Command line: ``python -m foam_warp.run SCENE [--device ...] [--frames N] [--out DIR] [--set K=V]... [--overwrite | --resume] [--profile]
+[--water-from DIR]`` (``--water-from``: foam only, on a cached run's water, foam_warp/foam/rerun.py).
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
 memory and output folders it may not write into (``foam_warp.io.outdir``), then runs the
@@ -56,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="continue the run in the output folder from its last checkpoint (same scene)")
     parser.add_argument("--profile", action="store_true",
                         help="synchronise the device around every stage for exact per-stage times in run.json (slower)")
+    parser.add_argument("--water-from", metavar="DIR",
+                        help="re-run only the foam on the water of an earlier run's output folder (its USD cache)")
     return parser
 
 
@@ -103,15 +106,29 @@ def _run(args) -> int:
     check_memory_fit(scene, device, scene_file=args.scene)
     out_dir = Path(scene.output.dir)
     preflight(scene, args.scene)
+    cache = None
+    if args.water_from is not None:
+        if args.resume:
+            raise UserError("--resume: a foam re-run from a water cache (--water-from) cannot be resumed; "
+                            "run it again with --overwrite")
+        from .foam.rerun import WaterCache
+
+        cache = WaterCache(args.water_from)
+        cache.check(scene, out_dir)   # before prepare(): --overwrite must never reach the cache itself
     from .io.outdir import prepare
 
     resume_frame = prepare(scene, overwrite=args.overwrite, resume=args.resume)
     announce(scene, device)
 
-    from .simulation import Simulation
+    if cache is not None:
+        from .foam.rerun import WaterFromCache
 
-    sim = Simulation(scene, scene_path=Path(args.scene), device=device, resume_frame=resume_frame,
-                     profile=args.profile)
+        sim = WaterFromCache(scene, cache, scene_path=Path(args.scene), device=device, profile=args.profile)
+    else:
+        from .simulation import Simulation
+
+        sim = Simulation(scene, scene_path=Path(args.scene), device=device, resume_frame=resume_frame,
+                         profile=args.profile)
     from tqdm import tqdm
 
     with tqdm(total=scene.time.frames, initial=sim.frame, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:

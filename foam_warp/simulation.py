@@ -1,12 +1,19 @@
 """The frame loop of DESIGN.md section 1 (the paper's Algorithm 1) over the stage components.
 
 ``Simulation`` owns the FLIP solver, the screen maps, the denoiser, the foam system and
-the writers. It reads as the algorithm: every step the water moves (steps 1-4) and the
-foam is advected (step 12); every output frame (or every step with ``foam.every_step``)
-the water is projected, denoised, its curvature taken and foam emitted (steps 5-11);
-every output frame the blow-up guard checks the state (``foam_warp.guard``) and the frame
-is handed to the writer thread (step 13, ``foam_warp.io.frame_output``), every
-``output.checkpoint_every`` frames with a checkpoint (``foam_warp.checkpoint``).
+the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
+output frame (or every step with ``foam.every_step``) the foam is advected once per step of
+that interval through the grid velocity rebuilt from the water's particles (step 12, from
+what the USD cache holds: foam_warp/foam/water.py), and the water is projected, denoised, its
+curvature taken and foam emitted (steps 5-11); every output frame the blow-up guard checks
+the state (``foam_warp.guard``) and the frame is handed to the writer thread (step 13,
+``foam_warp.io.frame_output``), every ``output.checkpoint_every`` frames with a checkpoint
+(``foam_warp.checkpoint``).
+
+On CUDA the device work of a foam interval (the field rebuild; the advection steps) replays as
+two CUDA graphs (``FlipSolver.graphs``), beside the water step's graph: the interval's end step
+is a device index set by one memset before them, and the foam's clock is computed from it on the
+device. The maps, the denoiser and the emission run eagerly (the network denoiser is torch).
 """
 from __future__ import annotations
 
@@ -32,7 +39,7 @@ class Simulation:
 
     ``write_outputs=False`` runs the same stages without writing files (training data).
     ``profile=True`` synchronises the device around every stage for exact stage times
-    (``StageClock``) and runs foam advection as a stage of its own.
+    (``StageClock``).
     ``resume_frame``: continue the run in ``output.dir`` from its checkpoint of that frame
     (``foam_warp.io.outdir.prepare`` finds it and checks the scene).
     """
@@ -58,23 +65,22 @@ class Simulation:
 
             self.foam = FoamSystem(scene.foam, self.solver.grid, self.camera, scene.seed, self.device,
                                    gravity=scene.fluid.gravity)
+        from .foam.water import FoamWater
+
+        self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
+                                    self.solver.scratch, self.device)
 
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
         self.step_dt = self.frame_dt / self.steps_per_frame
-        # Foam advection (step 12), one callable for every step so that it joins the water step's
-        # graph on CUDA (unless the foam is emitted between the two, or stages are profiled).
-        self._foam_advance = None
-        self._foam_in_step = False
-        if self.foam is not None:
-            self._foam_advance = functools.partial(self.foam.advance, self.step_dt, self.solver.fields,
-                                                   self.solver.solids, self.solver.sim_time)
-            self._foam_in_step = not (scene.foam.every_step or profile)
-        self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt)
+        self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt,
+                                 accelerations=self.foam_water.accelerations)
         self.frame = 0
         self.frame_records: list[dict] = []
         self.writer_ms: list[float] = []
         self.status = "new"
+        self.manifest_extra: dict = {}
+        """Keys added to run.json's top level (a re-run names its water cache)."""
         self.resume_frame = resume_frame
         if resume_frame is not None:
             from .checkpoint import checkpoint_path, restore
@@ -82,6 +88,8 @@ class Simulation:
 
             restore(self, checkpoint_path(self.out_dir, resume_frame))
             self.frame_records = keep_records(self.out_dir / RECORDS, self.frame)
+        self._step_index = self.frame * self.steps_per_frame
+        """Steps done so far (the foam's clock and, with ``foam.every_step``, its emission keys)."""
 
     def _build_denoiser(self, config):
         if config.kind == "network":
@@ -91,10 +99,13 @@ class Simulation:
         return None
 
     # Algorithm 1, steps 5-11: screen maps, denoising, curvature, foam emission.
-    def _project_and_emit(self, frame: int) -> None:
+    def _project_and_emit(self, key: int, elapsed: float) -> None:
+        """The maps from the water and, with foam, the emission of the ``elapsed`` s since the
+        last one (``key``: the emission's random streams)."""
         water = self.solver.water
+        self.foam_water.update_dv(water.particle_count, self.step_dt)
         with self.clock("splat"):
-            self.screen.project(water.particle_x, water.particle_dv, water.particle_count)
+            self.screen.project(water.particle_x, self.foam_water.dv, water.particle_count)
         with self.clock("denoise"):
             if self.denoiser is not None:
                 self.denoiser(self.screen.maps)
@@ -104,17 +115,41 @@ class Simulation:
             self.screen.curvature()
         if self.foam is not None:
             with self.clock("foam_emit"):
-                self.foam.emit(self.screen.maps, self.solver.fields, frame)
+                self.foam.emit(self.screen.maps, self.foam_water.fields, key, elapsed, self.step_dt,
+                               self.solver.solids, self.foam_water.clock)
 
-    def _step(self, frame: int) -> None:
-        # "flip_step" includes foam advection when it runs in the step's graph.
-        with self.clock("flip_step"):
-            self.solver.step(self.step_dt, after=self._foam_advance if self._foam_in_step else None)
-        if self.foam is not None and not self._foam_in_step:
-            if self.scene.foam.every_step:
-                self._project_and_emit(frame)
-            with self.clock("foam_advect"):
-                self.solver.graphs.run(("foam_advect", self.step_dt), self._foam_advance)
+    def _foam_interval(self, key: int, steps: int) -> None:
+        """Steps 12 and 5-11 over the last ``steps`` steps, from the water's cached quantities
+        only (foam_warp/foam/water.py): the fields rebuilt from the particles at the interval's
+        end, the foam advected ``steps`` times through them (the solids at each step's end), then
+        the maps and the emission. The first two are graphs on CUDA (module docstring)."""
+        fw, dt, graphs = self.foam_water, self.step_dt, self.solver.graphs
+        fw.end_step.fill_(self._step_index)   # outside the graphs: it changes every interval
+        with self.clock("foam_field"):
+            graphs.run(("foam_field", dt), functools.partial(fw.rebuild, self.solver.water, dt))
+        with self.clock("foam_advect"):
+            graphs.run(("foam_advect", steps, dt), functools.partial(self._advect_foam, steps))
+        self._project_and_emit(key, steps * dt)
+
+    def _advect_foam(self, steps: int) -> None:
+        """``steps`` foam steps through the rebuilt fields, the solids at each step's end."""
+        fw = self.foam_water
+        for k in range(steps):
+            fw.set_clock(steps - 1 - k, self.step_dt)
+            self.foam.advance(self.step_dt, fw.fields, self.solver.solids, fw.clock)
+
+    def _advance_water(self) -> None:
+        """The frame's water: ``steps_per_frame`` solver steps, each followed by the water's
+        accelerations (what the cache stores for the foam); a re-run from a cache loads the frame
+        instead (foam_warp/foam/rerun.py)."""
+        for _ in range(self.steps_per_frame):
+            with self.clock("flip_step"):
+                self.solver.step(self.step_dt)
+            self._step_index += 1
+            self.foam_water.set_accelerations(self.solver.scratch.particle_dv_sum, self.solver.water.particle_count,
+                                              self.step_dt)
+            if self.foam is not None and self.scene.foam.every_step:
+                self._foam_interval(self._step_index, 1)
 
     def advance_frame(self) -> dict:
         """Advances one output frame (``steps_per_frame`` steps) and returns its statistics,
@@ -125,10 +160,11 @@ class Simulation:
         self.frame += 1
         t0 = time.perf_counter()
         flip_ms_before = self.clock.total_ms.get("flip_step", 0.0)
-        for _ in range(self.steps_per_frame):
-            self._step(self.frame)
-        if self.foam is None or not self.scene.foam.every_step:
-            self._project_and_emit(self.frame)
+        self._advance_water()
+        if self.foam is None:
+            self._project_and_emit(self.frame, self.frame_dt)
+        elif not self.scene.foam.every_step:
+            self._foam_interval(self.frame, self.steps_per_frame)
         self.guard.measure()
         stats = self.solver.frame_stats()  # synchronises: the frame's wall time ends here
         wall_ms = (time.perf_counter() - t0) * 1e3
@@ -174,7 +210,7 @@ class Simulation:
             self.status = "running"
             self._write_manifest()
             outputs = FrameOutputs(self, resume_frame=self.resume_frame)
-        every = int(self.scene.output.checkpoint_every)
+        every = self.checkpoint_every()
         self.status = "interrupted"
         try:
             for record in self.frames():
@@ -237,8 +273,13 @@ class Simulation:
                    "speed_bound": {"bound": self.guard.bound, **self.guard.terms},
                    "status": self.status, "complete": self.status == "complete",
                    "outputs": {"files": run_files(out, self.scene.name),
-                               "per_frame": per_frame_files(out, self.scene.name, bool(out.checkpoint_every))}},
+                               "per_frame": per_frame_files(out, self.scene.name, bool(self.checkpoint_every()))}}
+            | self.manifest_extra,
         )
+
+    def checkpoint_every(self) -> int:
+        """Frames between checkpoints (``output.checkpoint_every``; 0: none)."""
+        return int(self.scene.output.checkpoint_every)
 
     def _writer_timing(self) -> dict:
         """The writer thread's time per frame (beside the simulation, not in its frame time)."""

@@ -4,7 +4,8 @@
 slots of ``health``: ``health[slot]`` the largest speed ``|v|`` (m/s) over the particles whose
 position and velocity are finite, ``health[slot + 1]`` 1 if any position or velocity component
 is NaN or infinite, else unchanged (0 after ``zero_()``). Both are maxima, so the result does
-not depend on the order of the atomics.
+not depend on the order of the atomics. ``nonfinite_flag`` sets only a flag slot, for a further
+per-particle vec3 quantity of the same set (the water's accelerations, which the cache stores).
 """
 import warp as wp
 
@@ -41,3 +42,19 @@ def particle_health(x, v, count, slot: int, health) -> None:
     if n == 0:
         return
     wp.launch(particle_health_kernel, dim=n, inputs=[x, v, count, int(slot)], outputs=[health], device=x.device)
+
+
+@wp.kernel
+def nonfinite_flag_kernel(a: wp.array[wp.vec3], count: wp.array[wp.int32], slot: int, health: wp.array[float]):
+    p = wp.tid()
+    if p < count[0] and not _finite3(a[p]):
+        wp.atomic_max(health, slot, 1.0)
+
+
+def nonfinite_flag(a, count, slot: int, health) -> None:
+    """``health[slot] = 1`` if any of the live ``a[0:count[0]]`` has a NaN or infinite component
+    (launch sizes as :func:`particle_health`)."""
+    n = a.shape[0] if a.device.is_cuda else min(int(count.numpy()[0]), a.shape[0])
+    if n == 0:
+        return
+    wp.launch(nonfinite_flag_kernel, dim=n, inputs=[a, count, int(slot)], outputs=[health], device=a.device)

@@ -46,7 +46,7 @@ def test_estimate_matches_the_real_allocations():
     est = estimate_memory(scene)
     screen = _array_bytes(sim.screen, sim.foam.triangles)
     foam = _array_bytes(sim.foam) - _array_bytes(sim.foam.triangles)
-    water_and_grid = _array_bytes(sim.solver)
+    water_and_grid = _array_bytes(sim.solver, sim.foam_water)  # FoamWater borrows the solver's scratch
     assert screen == pytest.approx(est.screen, rel=0.05)
     assert foam == pytest.approx(est.foam, rel=0.02)
     assert water_and_grid == pytest.approx(est.water + est.grid, rel=0.10)

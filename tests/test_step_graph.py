@@ -103,12 +103,13 @@ def tiny_simulation(device, profile=False):
 
     path = "scenes/rotating_emitter.yaml"
     sets = ["domain.resolution=16", "screen.resolution=[48,36]", "denoiser.kind=adaptive", "foam.max_particles=5000",
-            "time.cfl=0.1", "time.frames=2", "foam.gamma=0.0", "foam.beta=0.0"]
+            "time.cfl=0.1", "time.frames=2", "foam.rate=1.0e7", "foam.acceleration=[0, 0]",
+            "foam.curvature=[0, 0]", "foam.weber=[0, 0]"]
     return Simulation(load_scene(path, sets), path, device=device, write_outputs=False, profile=profile)
 
 
 def test_profile_gives_the_same_frames():
-    """--profile only adds synchronisation (and runs foam advection as its own stage): same state."""
+    """--profile only adds synchronisation: the same state, the same stages."""
     runs = []
     for profile in (False, True):
         sim = tiny_simulation("cpu", profile)
@@ -118,9 +119,11 @@ def test_profile_gives_the_same_frames():
         runs.append((*live(sim.solver), sim.foam.foam.foam_x.numpy().copy(), sim.clock.summary()))
     for a, b in zip(runs[0][:3], runs[1][:3]):
         np.testing.assert_array_equal(a, b)
-    assert "foam_advect" in runs[1][3] and "foam_advect" not in runs[0][3]
+    assert list(runs[0][3]) == list(runs[1][3])
     steps = runs[0][3]["flip_step"]["calls"]
-    assert steps == runs[1][3]["flip_step"]["calls"] == sim.steps_per_frame * 2 == runs[1][3]["foam_advect"]["calls"]
+    assert steps == runs[1][3]["flip_step"]["calls"] == sim.steps_per_frame * 2
+    # The foam advances once per frame interval (all of its steps in one stage call).
+    assert runs[0][3]["foam_advect"]["calls"] == runs[1][3]["foam_advect"]["calls"] == 2
 
 
 @pytest.mark.parametrize("device", CUDA)
@@ -158,7 +161,8 @@ def test_captured_step_equals_eager_step(device):
 
 @pytest.mark.parametrize("device", CUDA)
 def test_captured_frame_with_foam_equals_eager(device):
-    """The whole frame loop on CUDA, foam advection inside the step graph, against eager launches."""
+    """The whole frame loop on CUDA, the foam interval's field rebuild and advection as graphs,
+    against eager launches."""
     runs = []
     for graphs in (True, False):
         sim = tiny_simulation(device)
@@ -168,8 +172,8 @@ def test_captured_frame_with_foam_equals_eager(device):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             records = [sim.advance_frame() for _ in range(2)]
-        # Foam advection rides in the step's graph: one graph for every step of both frames.
-        assert len(sim.solver.graphs) == (1 if graphs else 0)
+        # One graph for every step, one for the foam field rebuild, one for the frame's foam advection.
+        assert len(sim.solver.graphs) == (3 if graphs else 0)
         runs.append((*live(sim.solver), records, int(sim.foam.foam.foam_count.numpy()[0])))
     (xa, _, ra, fa), (xb, _, rb, fb) = runs
     assert [r["substeps"] for r in ra] == [r["substeps"] for r in rb]

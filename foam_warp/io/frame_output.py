@@ -38,12 +38,21 @@ LAYER_WORKERS = 4
 """Worker processes writing USD frame layers on CUDA (see the module docstring)."""
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
 """USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
-WATER_ARRAYS = {"positions": "particle_x", "velocities": "particle_v", "ids": "particle_id"}
-"""Water arrays of a frame: ``write_frame_layer``'s key -> ``WaterState`` field (snapshot ``water.<key>``)."""
+WATER_ARRAYS = ("positions", "velocities", "ids", "accelerations")
+"""Water arrays of a frame, by ``write_frame_layer``'s key (snapshot ``water.<key>``; sources:
+:func:`water_arrays`)."""
 FOAM_ARRAYS = {"positions": "foam_x", "velocities": "foam_v", "ids": "foam_id", "kinds": "foam_kind",
                "age": "foam_age", "lifetime": "foam_lifetime"}
 """Foam arrays of a frame: key -> ``FoamState`` field (snapshot ``foam.<key>``; age and lifetime
 become the instances' scales)."""
+
+
+def water_arrays(sim) -> dict:
+    """``WATER_ARRAYS``' device arrays in ``sim``: the water particles' x, v and ids, and the
+    accelerations the foam stage computed from their last step (``FoamWater``)."""
+    w = sim.solver.water
+    return {"positions": w.particle_x, "velocities": w.particle_v, "ids": w.particle_id,
+            "accelerations": sim.foam_water.accelerations}
 
 
 def layer_workers(device) -> int:
@@ -97,7 +106,7 @@ class FrameOutputs:
         self.out_dir = Path(self.output.dir)
         self.device = sim.device
         self.records_path = self.out_dir / RECORDS
-        templates = {f"water.{k}": getattr(sim.solver.water, a) for k, a in WATER_ARRAYS.items()}
+        templates = {f"water.{k}": a for k, a in water_arrays(sim).items()}
         if sim.foam is not None:
             templates |= {f"foam.{k}": getattr(sim.foam.foam, a) for k, a in FOAM_ARRAYS.items()}
         if self.output.maps:
@@ -185,7 +194,7 @@ class FrameOutputs:
         sources = {}
         if "water.positions" in self.snapshots.names:
             n = int(record["particles"])
-            sources |= {f"water.{k}": (getattr(sim.solver.water, a), n) for k, a in WATER_ARRAYS.items()}
+            sources |= {f"water.{k}": (a, n) for k, a in water_arrays(sim).items()}
         if "foam.positions" in self.snapshots.names:
             m = int(record["foam"]["foam_count"])
             sources |= {f"foam.{k}": (getattr(sim.foam.foam, a), m) for k, a in FOAM_ARRAYS.items()}
@@ -325,8 +334,11 @@ class FrameOutputs:
         exr.write_maps(maps_dir / f"{frame:04d}.exr", ch, self.sim.camera.P)
         if self.output.preview:
             mask = ch["M"] > 0
-            d_hi = float(np.percentile(ch["Dstar"][mask], 99)) if mask.any() else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", ch["Dstar"], mask, 0.0, max(d_hi, 1e-6))
+            accel = ch["Dstar"] / self.sim.step_dt  # the acceleration the foam criterion reads
+            d_hi = float(np.percentile(accel[mask], 99)) if mask.any() else 1.0
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_D.png", accel, mask, 0.0, max(d_hi, 1e-6),
+                                       "acceleration D*/dt (m/s^2)")
             f = ch["F"][mask]
-            f_hi = float(np.percentile(np.abs(f), 99)) if f.size else 1.0
-            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -max(f_hi, 1e-6), max(f_hi, 1e-6))
+            f_hi = max(float(np.percentile(np.abs(f), 99)) if f.size else 1.0, 1e-6)
+            exr.write_false_colour_png(maps_dir / f"{frame:04d}_F.png", ch["F"], mask, -f_hi, f_hi,
+                                       "mean curvature F* (1/m)")

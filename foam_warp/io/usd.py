@@ -15,7 +15,8 @@ Layout written under ``out_dir`` (DESIGN.md section 5 and the USD traps of secti
     frames/manifest.usda    the clip manifest: which attributes the clips animate
     frames/NNNN.usdc        frame NNNN (zero-padded, = USD time code): time samples at
                             time code NNNN of positions, velocities, ids, protoIndices,
-                            extent (and scales for foam) and each solid's xformOp:transform
+                            extent (and accelerations for the water, scales for foam)
+                            and each solid's xformOp:transform
 
 Why this shape: viewers (usdview/Hydra, Blender's importer) only see prims and the
 prototypes relationship when they are defined in the root or a layer it sublayers, clips
@@ -50,7 +51,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 from .atomic import remove_stale_temps
-from .usd_layer import (FOAM, FOAM_ATTRS, INSTANCER_ATTRS, SOLIDS, TRANSFORM_OP, WATER, WORLD, LayerSpec, _T,
+from .usd_layer import (FOAM, FOAM_ATTRS, SOLIDS, TRANSFORM_OP, WATER, WATER_ATTRS, WORLD, LayerSpec, _T,
                         export_layer, frame_file_name, instancer_extent, over, set_time_metadata, usd_matrix,
                         write_frame_layer)
 
@@ -67,8 +68,6 @@ FOAM_COLOR = (1.0, 1.0, 1.0)
 SOLID_COLOR = (0.55, 0.55, 0.6)
 
 _FRAME_RE = re.compile(r"^(\d{4,})\.usdc$")
-
-
 
 def scan_frames(frames_dir: str | Path) -> dict[int, str]:
     """Frame number -> file name of every complete frame layer in ``frames_dir``."""
@@ -195,7 +194,7 @@ class UsdWriter:
         layer.endTimeCode = max(self.start_frame, self.last_complete)
 
     def _define_instancer(self, stage: Usd.Stage, path: Sdf.Path, prototypes: list[tuple[str, float, tuple]],
-                          scales: bool) -> None:
+                          scales: bool, accelerations: bool = False) -> None:
         inst = UsdGeom.PointInstancer.Define(stage, path)
         UsdGeom.Scope.Define(stage, path.AppendChild("Prototypes"))
         targets = []
@@ -213,12 +212,15 @@ class UsdWriter:
         inst.CreateExtentAttr()
         if scales:
             inst.CreateScalesAttr()
+        if accelerations:
+            inst.CreateAccelerationsAttr()
 
     def _topology_stage(self, solids: list[dict]) -> Usd.Stage:
         stage = Usd.Stage.CreateInMemory(f"{self.name}.topology.usda")
         self._set_stage_metadata(stage.GetRootLayer())
         UsdGeom.Xform.Define(stage, WORLD)
-        self._define_instancer(stage, WATER, [("sphere", self.water_radius, WATER_COLOR)], scales=False)
+        self._define_instancer(stage, WATER, [("sphere", self.water_radius, WATER_COLOR)], scales=False,
+                               accelerations=True)
         self._define_instancer(stage, FOAM, [(k, self.foam_radius, FOAM_COLOR) for k in self.foam_kinds],
                                scales=True)
         UsdGeom.Scope.Define(stage, SOLIDS)
@@ -265,7 +267,7 @@ class UsdWriter:
         export_layer(layer, self.frames_dir / CLIP_MANIFEST)
 
     def _animated(self) -> list[tuple[Sdf.Path, tuple]]:
-        out = [(WATER, INSTANCER_ATTRS), (FOAM, FOAM_ATTRS)]
+        out = [(WATER, WATER_ATTRS), (FOAM, FOAM_ATTRS)]
         out += [(SOLIDS.AppendChild(n), ((TRANSFORM_OP, _T.Matrix4d),)) for n in self.solid_names]
         return out
 

@@ -1,8 +1,8 @@
 """One frame of the USD cache: the value-clip layer ``frames/NNNN.usdc`` (see :mod:`foam_warp.io.usd`).
 
 ``write_frame_layer`` validates a frame's arrays and writes its layer atomically: time samples at
-time code NNNN of the instancers' positions, velocities, ids, protoIndices, extent (and scales
-for foam) and each solid's ``xformOp:transform``, all as overs with no definitions. It needs only
+time code NNNN of the instancers' positions, velocities, ids, protoIndices, extent (and
+accelerations for the water, scales for foam) and each solid's ``xformOp:transform``, all as overs with no definitions. It needs only
 a picklable :class:`LayerSpec`, so it also runs in a worker process (``foam_warp.io.frame_output``
 writes large frames there: pxr holds the GIL while it builds and exports a layer).
 
@@ -33,8 +33,9 @@ INSTANCER_ATTRS = (
     ("protoIndices", _T.IntArray),
     ("extent", _T.Float3Array),
 )
+WATER_ATTRS = INSTANCER_ATTRS + (("accelerations", _T.Vector3fArray),)
 FOAM_ATTRS = INSTANCER_ATTRS + (("scales", _T.Float3Array),)
-_ATTR_TYPES = dict(FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
+_ATTR_TYPES = dict(WATER_ATTRS + FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 
 
 def frame_file_name(frame: int) -> str:
@@ -156,7 +157,9 @@ def instancer_extent(positions: np.ndarray, radius: float, scales: np.ndarray | 
 def write_frame_layer(spec: LayerSpec, frame: int, water: dict, foam: dict | None, solid_transforms: list) -> None:
     """Writes frame ``frame`` (its USD time code) as ``frames/NNNN.usdc`` of the cache ``spec`` describes.
 
-    ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64.
+    ``water``: positions (N, 3) m, velocities (N, 3) m/s, ids (N,) int64, and optionally
+    accelerations (N, 3) m/s^2 (the velocity change of the last step over its length: what a
+    foam re-run from the cache needs, foam_warp/foam/water.py).
     ``foam``: positions (M, 3), velocities (M, 3), ids (M,) int64, kinds (M,) int32 indexing
     ``foam_kinds``, scales (M,) or (M, 3) (optional, default 1); ``None`` means no foam
     (empty arrays are written). ``solid_transforms``: one 4x4 world matrix per solid.
@@ -179,7 +182,8 @@ def write_frame_layer(spec: LayerSpec, frame: int, water: dict, foam: dict | Non
         "ids": Vt.Int64Array.FromNumpy(_vector(water, "ids", n, np.int64, "water")),
         "protoIndices": Vt.IntArray(n),
         "extent": Vt.Vec3fArray.FromNumpy(instancer_extent(pos, spec.water_radius)),
-    })
+    } | ({"accelerations": Vt.Vec3fArray.FromNumpy(_points(water, "accelerations", n, "water"))}
+         if "accelerations" in water else {}))
 
     foam = foam if foam is not None else {}
     m = len(np.asarray(foam["positions"])) if "positions" in foam else 0
