@@ -119,3 +119,48 @@ def test_cache_without_accelerations_is_refused_by_the_cli(cached, tmp_path):
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "no water accelerations" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_rerun_reads_the_frames_the_root_names(cached, tmp_path, capsys):
+    """A cache whose root ends at frame 2 (a run stopped there; frame 3's layer may still be on
+    disk) lacks frame 3 for a 3-frame re-run."""
+    from pxr import Sdf
+
+    stopped = tmp_path / "stopped"
+    shutil.copytree(cached, stopped)
+    root = Sdf.Layer.FindOrOpen(str(stopped / "two_boxes.usda"))
+    world = root.GetPrimAtPath("/World")
+    clips = dict(world.GetInfo("clips"))
+    clips["default"] = dict(clips["default"], templateEndTime=2.0)
+    world.SetInfo("clips", clips)
+    root.Save()
+    assert WaterCache(stopped).frames.keys() == {1, 2}
+    args = [str(SCENE), "--device", "cpu", "--out", str(tmp_path / "x"), "--water-from", str(stopped)]
+    for item in TINY:
+        args += ["--set", item]
+    assert cli.main(args) == cli.EXIT_USER_ERROR
+    assert "lacks frame 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--resume"], "cannot be resumed"),
+    (["--overwrite", "--out", "CACHE"], "is the cache being read"),
+    (["--out", "BUSY"], "exists and is not empty"),
+])
+def test_rerun_output_folder_safety(cached, tmp_path, capsys, flags, fragment):
+    """The re-run's output folder goes through the same checks as a run's, after the cache's own:
+    --overwrite never reaches the cache."""
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "keep.txt").write_text("mine")
+    before = sorted(p.name for p in cached.rglob("*"))
+    flags = [{"CACHE": str(cached), "BUSY": str(busy)}.get(f, f) for f in flags]
+    args = [str(SCENE), "--device", "cpu", "--water-from", str(cached)]
+    if "--out" not in flags:
+        args += ["--out", str(tmp_path / "x")]
+    for item in TINY:
+        args += ["--set", item]
+    assert cli.main(args + flags) == cli.EXIT_USER_ERROR
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and fragment in err[0], err
+    assert sorted(p.name for p in cached.rglob("*")) == before and (busy / "keep.txt").read_text() == "mine"

@@ -68,7 +68,7 @@ def frame_arrays(path):
     layer = Sdf.Layer.OpenAsAnonymous(str(path))
     out = {}
     for prim in ("/World/Water", "/World/Foam"):
-        for attr in ("positions", "velocities", "ids", "protoIndices", "scales"):
+        for attr in ("positions", "velocities", "ids", "protoIndices", "scales", "accelerations"):
             p = Sdf.Path(prim).AppendProperty(attr)
             times = layer.ListTimeSamplesForPath(p)
             if times:
@@ -131,6 +131,7 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
             np.testing.assert_allclose(b[(water, "positions")], a[(water, "positions")], rtol=0, atol=1e-5)
         foam_seen += len(a[("/World/Foam", "ids")])
     assert foam_seen > 0                 # the foam was compared too
+    assert ("/World/Water", "accelerations") in a   # and the water's accelerations (foam re-runs read them)
     if device == "cpu":
         for r_ref, r_run in zip(records(tmp_path / "ref"), records(run)):
             assert r_ref["particles"] == r_run["particles"] and r_ref["foam"] == r_run["foam"]
