@@ -10,6 +10,9 @@ uncompressed zip of arrays, written atomically, NNNN = the last frame it include
   hash of the seed and the emission step counter), the pressure solver's arrays, the screen maps,
   and all of the foam system's public state (particles, counters; arrays the foam stage adds
   later are picked up as they are). Private (``_``-prefixed) attributes are scratch and not saved;
+  so is ``FoamWater`` (the foam's view of the water, foam_warp/foam/water.py): its accelerations,
+  rebuilt fields, speed changes and clocks are all rewritten from the water and the step index
+  before they are read in a frame, so none carries over from the frame before;
 - the host scalars: the frame and the host clock.
 
 Solids move along analytic paths of the time (``HostMotion``) and hold no state; foam and

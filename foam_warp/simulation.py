@@ -11,7 +11,8 @@ the state (``foam_warp.guard``) and the frame is handed to the writer thread (st
 (``foam_warp.checkpoint``).
 
 On CUDA the device work of a foam interval (the field rebuild; the advection steps) replays as
-two CUDA graphs (``FlipSolver.graphs``), beside the water step's graph: the interval's end step
+two CUDA graphs (``FlipSolver.graphs``), beside the water step's graph (which ends with the
+water's accelerations, ``FlipSolver.step``'s ``after``): the interval's end step
 is a device index set by one memset before them, and the foam's clock is computed from it on the
 device. The maps, the denoiser and the emission run eagerly (the network denoiser is torch).
 """
@@ -73,6 +74,10 @@ class Simulation:
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
         self.step_dt = self.frame_dt / self.steps_per_frame
+        # The water's accelerations (what the cache stores for the foam) ride in the step's graph.
+        self._set_accelerations = functools.partial(self.foam_water.set_accelerations,
+                                                    self.solver.scratch.particle_dv_sum,
+                                                    self.solver.water.particle_count, self.step_dt)
         self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt,
                                  accelerations=self.foam_water.accelerations)
         self.frame = 0
@@ -139,15 +144,13 @@ class Simulation:
             self.foam.advance(self.step_dt, fw.fields, self.solver.solids, fw.clock)
 
     def _advance_water(self) -> None:
-        """The frame's water: ``steps_per_frame`` solver steps, each followed by the water's
-        accelerations (what the cache stores for the foam); a re-run from a cache loads the frame
-        instead (foam_warp/foam/rerun.py)."""
+        """The frame's water: ``steps_per_frame`` solver steps, each ending with the water's
+        accelerations (in the step's graph on CUDA); a re-run from a cache loads the frame instead
+        (foam_warp/foam/rerun.py)."""
         for _ in range(self.steps_per_frame):
             with self.clock("flip_step"):
-                self.solver.step(self.step_dt)
+                self.solver.step(self.step_dt, after=self._set_accelerations)
             self._step_index += 1
-            self.foam_water.set_accelerations(self.solver.scratch.particle_dv_sum, self.solver.water.particle_count,
-                                              self.step_dt)
             if self.foam is not None and self.scene.foam.every_step:
                 self._foam_interval(self._step_index, 1)
 

@@ -9,8 +9,8 @@ speeds. Each substep is a flat list of stages::
 
 Everything a substep reads (its length ``substep_dt``, the clock ``sim_time``, the emitters'
 state) lives in device arrays and the substeps run as a ``wp.capture_while`` loop on a device
-counter, so on CUDA a whole step (plan, every substep, the caller's ``after`` work such as foam
-advection) is captured once as one CUDA graph (``GraphCache``) and replayed with one launch and
+counter, so on CUDA a whole step (plan, every substep, the caller's ``after`` work such as the
+water accelerations the foam stage reads) is captured once as one CUDA graph (``GraphCache``) and replayed with one launch and
 no host read. The CPU runs the same stages uncaptured, the loop reading its counter on the host.
 """
 from __future__ import annotations
