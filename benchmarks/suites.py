@@ -175,7 +175,8 @@ def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1
     Returns ms per frame and per step, the stage breakdown of the timed frames (the simulation's
     stage clock, mean ms per call: device-event times, no per-stage synchronisation), particle,
     foam and pressure-iteration counts, and whether each step ran as one CUDA graph
-    (``step_graphs``: the graphs captured, one per step length).
+    (``step_graphs``: the graphs captured, one per step length, and with foam two more: the foam
+    interval's field rebuild and its advection).
     """
     from foam_warp.scene.loader import load_scene
     from foam_warp.simulation import Simulation
