@@ -164,7 +164,7 @@ CUDA_YARDSTICKS = {
 
 # Issue 6, point 4: the paper-scale targets on the GPU; issue 13, point 4: the whole-frame ones (two_boxes
 # ms per step, the 128^3 dam break at CFL 5 ms per frame: Blender FLIP Fluids' 16.7 s / 1000).
-TARGETS = {"p2g": 0.5, "pressure_mg": 4.0, "frame_step": 5.0, "frame_dam_break_128": 16.7}
+TARGETS = {"p2g": 0.35, "pressure_mg": 3.0, "frame_step": 5.0, "frame_dam_break_128": 16.7}
 
 
 def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1, frames: int = 3) -> dict:
