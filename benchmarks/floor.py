@@ -28,9 +28,6 @@ import warp as wp
 
 from .timing import measure
 
-F32 = 4
-VEC3 = 12
-
 
 def measure_bandwidth(device, nbytes: int | None = None, repeat: int = 10) -> dict:
     """Copy bandwidth of ``device`` in GB/s (bytes read + bytes written per second, 1 GB = 1e9 B).

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 QUICK_SIZES = [(10_000, 1_000), (100_000, 10_000)]
-FULL_SIZES = QUICK_SIZES + [(1_000_000, 100_000), (2_000_000, 1_000_000)]
 
 
 def _frame_arrays(n_water: int, n_foam: int, seed: int = 0):

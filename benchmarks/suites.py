@@ -84,7 +84,6 @@ class Plan:
     newton_dx: float | None = None  # the Newton peer's dam break (benchmarks.newton_peer) at this cell size
 
 
-SMALL_SCREEN = ["screen.resolution=[100, 75]"]
 # Frames of the dam break compared with Blender FLIP Fluids are timed from frame 16 (t = 0.5 s), with
 # the column collapsed and running up the far wall, rather than while it is still nearly at rest.
 YARDSTICK_WARMUP_FRAMES = 15

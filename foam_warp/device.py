@@ -23,12 +23,14 @@ GRID_BYTES_PER_CELL = 128
 """Measured 125-135 bytes a cell (32x16x16 to 96x48x48, the most on the smallest grid): face
 velocities and their transfer weights, previous velocities and extrapolation scratch
 (GridState, TransferState), P2G's per-cell sort counts and starts (8), the pressure system,
-CG's buffers and the multigrid levels, the int32 cell type, and FoamWater's rebuilt fields
-(a second GridState, 16)."""
-WATER_BYTES_PER_PARTICLE = 176
-"""particle_x, _v (12 bytes each), _affine (36), _dv (4), _id (8), the step's dv sum (12), P2G's
-cell sort (keys and indices 16, the sorted x, v and affine 60) and FoamWater's accelerations
-(12) and speed change (4): measured 176."""
+CG's buffers and the multigrid levels, the int32 cell type, and with foam FoamWater's rebuilt
+fields (a second GridState, ``FOAM_FIELD_BYTES_PER_CELL``)."""
+FOAM_FIELD_BYTES_PER_CELL = 16
+"""FoamWater's rebuilt face velocities and cell types, allocated only with foam."""
+WATER_BYTES_PER_PARTICLE = 172
+"""particle_x, _v (12 bytes each), _affine (36), _id (8), the step's dv sum (12), P2G's cell sort
+(keys and indices 16, the sorted x, v and affine 60) and FoamWater's accelerations (12) and speed
+change (4): measured 172."""
 FOAM_BYTES_PER_PARTICLE = 96
 """foam_x, _v (12 each), _age, _lifetime, _kind (4 each), _id (8), twice (the compaction
 scratch is a second FoamState), plus the alive flag and slot (4 each)."""
@@ -113,7 +115,8 @@ def estimate_memory(scene: Scene) -> MemoryEstimate:
     nx, ny = scene.screen.resolution
     per_node = MAP_BYTES_PER_NODE + (NETWORK_BYTES_PER_NODE if scene.denoiser.kind == "network" else 0)
     screen = nx * ny * per_node + (nx - 1) * (ny - 1) * (TRIANGLE_BYTES_PER_NODE if foam_on else 0)
-    return MemoryEstimate(grid=scene.grid().cell_count * GRID_BYTES_PER_CELL,
+    grid_bytes = GRID_BYTES_PER_CELL - (0 if foam_on else FOAM_FIELD_BYTES_PER_CELL)
+    return MemoryEstimate(grid=scene.grid().cell_count * grid_bytes,
                           water=estimate_particles(scene) * WATER_BYTES_PER_PARTICLE,
                           foam=scene.foam.max_particles * FOAM_BYTES_PER_PARTICLE if foam_on else 0,
                           screen=screen)

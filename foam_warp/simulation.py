@@ -69,7 +69,7 @@ class Simulation:
         from .foam.water import FoamWater
 
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
-                                    self.solver.scratch, self.device)
+                                    self.solver.scratch, self.device, with_fields=self.foam is not None)
 
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))

@@ -156,18 +156,6 @@ def motion_velocity(m: MotionParams, i: int, t: float, x: wp.vec3):
 
 
 @wp.func
-def solid_pose(params: SolidParams, s: int, t: float):
-    """World pose (``wp.transform``) of solid ``s`` at time ``t``."""
-    return motion_pose(params.motion, s, t)
-
-
-@wp.func
-def solid_velocity(params: SolidParams, s: int, t: float, x: wp.vec3):
-    """Velocity (m/s) of solid ``s`` at world point ``x`` and time ``t``."""
-    return motion_velocity(params.motion, s, t, x)
-
-
-@wp.func
 def sdf_box(h: wp.vec3, p: wp.vec3):
     """Exact signed distance and outward unit normal of a box of half extents ``h`` at ``p``."""
     q = wp.vec3(wp.abs(p[0]) - h[0], wp.abs(p[1]) - h[1], wp.abs(p[2]) - h[2])

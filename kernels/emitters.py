@@ -120,7 +120,6 @@ def emit_write_kernel(
     emit_step: wp.array[wp.int32],
     particle_x: wp.array[wp.vec3],
     particle_v: wp.array[wp.vec3],
-    particle_dv: wp.array[float],
     particle_affine: wp.array[wp.mat33],
     particle_id: wp.array[wp.int64],
 ):
@@ -156,7 +155,6 @@ def emit_write_kernel(
     i = emit_base[e] + j
     particle_x[i] = x
     particle_v[i] = vel
-    particle_dv[i] = 0.0
     particle_affine[i] = wp.mat33(0.0)
     particle_id[i] = emit_id[e] + wp.int64(j)
 
@@ -172,7 +170,6 @@ def emit_particles(
     next_id,
     particle_x,
     particle_v,
-    particle_dv,
     particle_affine,
     particle_id,
 ):
@@ -203,6 +200,6 @@ def emit_particles(
             params, wp.uint32(int(seed) & 0xFFFFFFFF), scratch.emit_n, scratch.emit_base, scratch.emit_id, scratch.emit_t0,
             scratch.emit_t1, scratch.emit_step,
         ],
-        outputs=[particle_x, particle_v, particle_dv, particle_affine, particle_id],
+        outputs=[particle_x, particle_v, particle_affine, particle_id],
         device=device,
     )

@@ -7,8 +7,9 @@
   multilinear form of Jiang et al. 2015 (exact for linear fields).
 
 The trilinear stencil is ``p2g.staggered_stencil``, the transpose of the P2G scatter. Each
-transfer adds ``v - v_p`` to a per-particle sum, from which ``particle_dv`` (the paper's d,
-``|v(t + dt) - v(t)|`` over a whole step) is taken after the step's last substep.
+transfer adds ``v - v_p`` to a per-particle sum, from which the water's acceleration over a whole
+step (and the paper's d, ``|v(t + dt) - v(t)|``) is taken after the step's last substep
+(kernels/foam_water.py).
 """
 import warp as wp
 
@@ -125,18 +126,3 @@ def g2p(
         outputs=[particle_v, particle_affine, particle_dv_sum],
         device=particle_x.device,
     )
-
-
-@wp.kernel
-def dv_magnitude_kernel(particle_dv_sum: wp.array[wp.vec3], particle_count: wp.array[wp.int32], particle_dv: wp.array[float]):
-    p = wp.tid()
-    if p >= particle_count[0]:
-        return
-    particle_dv[p] = wp.length(particle_dv_sum[p])
-
-
-def dv_magnitude(particle_dv_sum, particle_count, particle_dv) -> None:
-    """``particle_dv = |particle_dv_sum|`` for the live particles (the step's velocity change)."""
-    if particle_dv.shape[0] == 0:
-        return
-    wp.launch(dv_magnitude_kernel, dim=particle_dv.shape[0], inputs=[particle_dv_sum, particle_count], outputs=[particle_dv], device=particle_dv.device)

@@ -18,7 +18,6 @@ def make_water(capacity, device, count=0, next_id=0):
     return NS(
         particle_x=wp.zeros(capacity, dtype=wp.vec3, device=device),
         particle_v=wp.zeros(capacity, dtype=wp.vec3, device=device),
-        particle_dv=wp.full(capacity, 7.0, dtype=float, device=device),
         particle_affine=wp.zeros(capacity, dtype=wp.mat33, device=device),
         particle_id=wp.full(capacity, -1, dtype=wp.int64, device=device),
         particle_count=wp.array([count], dtype=wp.int32, device=device),
@@ -46,8 +45,7 @@ def totals(em):
 
 def live(water):
     n = int(water.particle_count.numpy()[0])
-    return (water.particle_x.numpy()[:n], water.particle_v.numpy()[:n], water.particle_id.numpy()[:n],
-            water.particle_dv.numpy()[:n])
+    return water.particle_x.numpy()[:n], water.particle_v.numpy()[:n], water.particle_id.numpy()[:n]
 
 
 def nozzle(**kw):
@@ -99,12 +97,11 @@ def test_nozzle_rate_exact_over_steps(device):
     rate = 3.0e-2 * ppc / GRID.dx**3
     for s, c in enumerate(counts):
         assert c - 10 == math.floor(rate * dt * (s + 1) + 1e-6)
-    x, v, ids, dv = live(water)
+    x, v, ids = live(water)
     new = slice(10, None)
     np.testing.assert_array_equal(ids[new], np.arange(100, 100 + counts[-1] - 10))
     assert int(water.next_id.numpy()[0]) == 100 + counts[-1] - 10
     np.testing.assert_allclose(v[new], np.tile([0.0, -1.5, 0.0], (counts[-1] - 10, 1)))
-    np.testing.assert_array_equal(dv[new], 0.0)
     # On the disc of radius 0.06 facing down, moved on by at most |v| dt.
     r = np.hypot(x[new, 0] - 0.5, x[new, 2] - 0.5)
     assert r.max() <= 0.06 + 1e-6
@@ -136,7 +133,7 @@ def test_capacity_caps_and_counts_drops(device):
     assert total > 100
     assert counts[-1] == 1000
     assert totals(em) == {"emitted": 100, "dropped": total - 100}
-    _, _, ids, _ = live(water)
+    _, _, ids = live(water)
     np.testing.assert_array_equal(ids[900:], np.arange(5, 105))
 
 
@@ -148,7 +145,7 @@ def test_box_and_sphere_fill_their_shapes(device):
     em = EmitterSet([box, sphere], GRID, 8, seed=3, device=device)
     water = make_water(10000, device)
     run(em, water, 0.01, 5)
-    x, _, ids, _ = live(water)
+    x, _, ids = live(water)
     assert len(np.unique(ids)) == len(ids)
     in_box = np.all(np.abs(x - [0.3, 0.6, 0.4]) <= np.array([0.1, 0.05, 0.15]) + 1e-6, axis=1)
     in_ball = np.linalg.norm(x - [0.7, 0.4, 0.6], axis=1) <= 0.12 + 1e-6
@@ -179,7 +176,7 @@ def test_rotating_emitter_turns_its_velocity(device):
     em = EmitterSet([cfg], GRID, 8, seed=4, device=device)
     water = make_water(5000, device)
     counts = [0] + run(em, water, dt, steps)
-    x, v, _, _ = live(water)
+    x, v, _ = live(water)
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-5)
     np.testing.assert_allclose(v[:, 1], 0.0, atol=1e-6)
     for s in range(steps):
@@ -235,14 +232,14 @@ def test_emission_and_push_out_capture_in_a_cuda_graph(device):
     solids, water, dt = _emission_push_out_run(device, graph=True)
     rate = 3.0e-2 * 8 / GRID.dx**3
     assert int(water.particle_count.numpy()[0]) == math.floor(rate * dt * 40 + 1e-6)
-    x, v, ids, _ = live(water)
+    x, v, ids = live(water)
     assert len(np.unique(ids)) == len(ids)
     # The nozzle sits inside the paddle: every particle was pushed out, onto the paddle's faces.
     sd = solids.query(x, 39 * dt)[0]
     assert np.all(sd >= 0.0) and np.all(sd < 0.5 * GRID.dx)
     # The replayed graph does what the same steps do eagerly.
     _, eager, _ = _emission_push_out_run(device, graph=False)
-    xe, ve, ide, _ = live(eager)
+    xe, ve, ide = live(eager)
     np.testing.assert_array_equal(ids, ide)
     np.testing.assert_allclose(x, xe, atol=1e-6)
     np.testing.assert_allclose(v, ve, atol=1e-5)
@@ -250,7 +247,7 @@ def test_emission_and_push_out_capture_in_a_cuda_graph(device):
 
 def test_emission_inside_a_solid_is_pushed_out(device):
     solids, water, dt = _emission_push_out_run(device, graph=False)
-    x, _, _, _ = live(water)
+    x, _, _ = live(water)
     assert len(x) == math.floor(3.0e-2 * 8 / GRID.dx**3 * dt * 40 + 1e-6)
     sd = solids.query(x, 39 * dt)[0]
     assert np.all(sd >= 0.0) and np.all(sd < 0.5 * GRID.dx)
@@ -278,6 +275,6 @@ def test_scene_file_models(device):
     em = EmitterSet(pour.emitters, Grid.from_domain(pour.domain.lower, pour.domain.upper, 16), 4, pour.seed, device)
     water = make_water(2000, device)
     run(em, water, 0.01, 3)
-    _, v, _, _ = live(water)
+    _, v, _ = live(water)
     assert len(v) > 0
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), np.linalg.norm([1.6, -0.4, 0.0]), rtol=1e-5)

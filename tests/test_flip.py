@@ -354,15 +354,6 @@ def test_max_speed(device):
     np.testing.assert_allclose(out.numpy()[0], np.linalg.norm(v[:-1], axis=1).max(), rtol=1e-6)
 
 
-def test_dv_magnitude(device):
-    rng = np.random.default_rng(7)
-    s = rng.normal(size=(50, 3))
-    water, _, scratch = make_state(GRID, np.zeros((50, 3)), np.zeros((50, 3)), device)
-    scratch.particle_dv_sum.assign(s.astype(np.float32))
-    g2p.dv_magnitude(scratch.particle_dv_sum, water.particle_count, water.particle_dv)
-    np.testing.assert_allclose(water.particle_dv.numpy(), np.linalg.norm(s, axis=1), rtol=1e-6)
-
-
 def make_scene(upper, resolution, blocks, dt, **sections):
     from foam_warp.scene.schema import Scene
 
@@ -422,7 +413,8 @@ def test_free_fall_is_exact(device, transfer):
     h = dt / n
     np.testing.assert_allclose(v1, np.broadcast_to(g * dt, v1.shape), rtol=1e-5, atol=1e-6)
     count = len(x1)
-    np.testing.assert_allclose(solver.water.particle_dv.numpy()[:count], np.linalg.norm(g) * dt, rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(solver.scratch.particle_dv_sum.numpy()[:count], axis=1),
+                               np.linalg.norm(g) * dt, rtol=1e-5)
     np.testing.assert_allclose(x1 - x0, np.broadcast_to(g * h * h * n * (n + 1) / 2, x1.shape), rtol=1e-4, atol=1e-6)
     assert stats["particle_count"] == count and stats["failed_solves"] == 0
     assert solver.time == pytest.approx(dt)

@@ -52,6 +52,18 @@ def test_estimate_matches_the_real_allocations():
     assert water_and_grid == pytest.approx(est.water + est.grid, rel=0.10)
 
 
+
+def test_estimate_without_foam_leaves_out_the_foam_fields():
+    from foam_warp.simulation import Simulation
+
+    scene = _scene()
+    scene.foam.enabled = False
+    sim = Simulation(scene, device="cpu", write_outputs=False)
+    est = estimate_memory(scene)
+    assert sim.foam is None and sim.foam_water.fields is None and est.foam == 0
+    assert _array_bytes(sim.solver, sim.foam_water) == pytest.approx(est.water + est.grid, rel=0.10)
+
+
 def test_screen_maps_and_network_are_counted():
     small, big = estimate_memory(_scene(screen=(400, 300))), estimate_memory(_scene(screen=(8000, 8000)))
     assert big.screen > 8000 * 8000 * 300  # maps, filters and foam triangles: > 300 bytes a node

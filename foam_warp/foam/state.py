@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from foam_warp.kernels import marching_squares
+
 
 @dataclass
 class FoamState:
@@ -78,7 +80,7 @@ class TriangleState:
     @staticmethod
     def allocate(nx: int, ny: int, device) -> "TriangleState":
         cells = max(nx - 1, 0) * max(ny - 1, 0)
-        cap = 4 * cells
+        cap = marching_squares.triangle_capacity(nx, ny)
         return TriangleState(
             tri_xy=wp.zeros((cap, 3), dtype=wp.vec2, device=device),
             tri_world=wp.zeros((cap, 3), dtype=wp.vec3, device=device),

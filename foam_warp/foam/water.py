@@ -25,8 +25,8 @@ from foam_warp.sim.transfer import particles_to_grid
 class FoamWater:
     """Rebuilt grid fields and the per-particle accelerations, for ``capacity`` water particles.
 
-    ``fields`` (GridState: face_u/v/w in m/s, cell_type) is what FoamSystem advects and emits
-    with; ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
+    ``fields`` (GridState: face_u/v/w in m/s, cell_type; allocated only ``with_fields``, i.e. with
+    foam) is what FoamSystem advects and emits with; ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
     float, m/s) what the splat reads as D; ``end_step`` ((1,) int32) the index of the interval's
     last step (set by the caller); ``clock`` ((1,) float, s) the time the solids are placed at.
 
@@ -37,11 +37,11 @@ class FoamWater:
     them: every one is rewritten from the water and ``end_step`` before it is read).
     """
 
-    def __init__(self, grid, capacity: int, solids, scratch, device):
+    def __init__(self, grid, capacity: int, solids, scratch, device, with_fields: bool = True):
         self.grid = grid
         self.solids = solids
         self.device = wp.get_device(device)
-        self.fields = GridState.allocate(grid, self.device)
+        self.fields = GridState.allocate(grid, self.device) if with_fields else None
         self._scratch = scratch
         self.accelerations = wp.zeros(capacity, dtype=wp.vec3, device=self.device)
         self.dv = wp.zeros(capacity, dtype=float, device=self.device)

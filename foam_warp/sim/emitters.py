@@ -104,12 +104,12 @@ class EmitterSet:
 
     def emit(self, sim_time, substep_dt, max_dt: float, water) -> None:
         """Appends the particles emitted during [sim_time[0], sim_time[0] + substep_dt[0]] (device
-        arrays) to ``water`` (a WaterState: particle_x/v/dv/affine/id, particle_count, next_id);
+        arrays) to ``water`` (a WaterState: particle_x/v/affine/id, particle_count, next_id);
         ``max_dt`` (s, host) bounds ``substep_dt[0]`` and sizes the launch."""
         kemit.emit_particles(
             self.params, sim_time, substep_dt, self.seed, self.max_per_step(max_dt), self,
             water.particle_count, water.next_id,
-            water.particle_x, water.particle_v, water.particle_dv, water.particle_affine, water.particle_id,
+            water.particle_x, water.particle_v, water.particle_affine, water.particle_id,
         )
 
     def max_particles(self, duration: float) -> int:

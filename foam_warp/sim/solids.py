@@ -457,10 +457,6 @@ class SolidSet:
         boundary.query_points(self.params, float(t), x, phi, normal, vel)
         return phi.numpy(), normal.numpy(), vel.numpy()
 
-    def pose_at(self, index: int, t: float):
-        """(position (3,), quaternion (4,) xyzw) of solid ``index`` at time ``t`` (host)."""
-        return self.motions[index].pose(t)
-
     def transform_at(self, index: int, t: float) -> np.ndarray:
         """4x4 world matrix of solid ``index`` at time ``t``, column-vector convention
         (world = M @ [x, 1], translation in the last column); USD's row-vector matrices are ``M.T``."""

@@ -142,7 +142,8 @@ class FlipSolver:
         return int(self.substep_n.numpy()[0])
 
     def step(self, dt: float, after: Callable[[], None] | None = None) -> None:
-        """Advances the water by ``dt`` s in CFL-limited substeps and sets ``particle_dv``, then runs
+        """Advances the water by ``dt`` s in CFL-limited substeps (summing each particle's velocity
+        change in ``scratch.particle_dv_sum``), then runs
         ``after()`` (device work to include in the step's graph: it must be capturable and the same
         object every step). On CUDA the whole step is one graph launch (one graph per ``dt`` and
         ``after``); no host read."""
@@ -154,7 +155,6 @@ class FlipSolver:
         substeps.begin_step(dt, self.substep_n, self.step_clock, self.sim_time, self._record_count, self._record)
         self.scratch.particle_dv_sum.zero_()
         wp.capture_while(self._substeps_left, self._substep, max_dt=dt)
-        g2p.dv_magnitude(self.scratch.particle_dv_sum, self.water.particle_count, self.water.particle_dv)
         if after is not None:
             after()
 

@@ -17,7 +17,6 @@ class WaterState:
 
     - ``particle_x``: (capacity,) vec3, position, m
     - ``particle_v``: (capacity,) vec3, velocity, m/s
-    - ``particle_dv``: (capacity,) float, ``|v(t + dt) - v(t)|`` over the last step, m/s (the paper's d)
     - ``particle_affine``: (capacity,) mat33, APIC affine matrix C, 1/s (zero unless transfer is apic)
     - ``particle_id``: (capacity,) int64, unique stable id
     - ``particle_count``: (1,) int32, live count, on device
@@ -26,7 +25,6 @@ class WaterState:
 
     particle_x: wp.array
     particle_v: wp.array
-    particle_dv: wp.array
     particle_affine: wp.array
     particle_id: wp.array
     particle_count: wp.array
@@ -39,7 +37,6 @@ class WaterState:
         return cls(
             particle_x=wp.zeros(capacity, dtype=wp.vec3, device=device),
             particle_v=wp.zeros(capacity, dtype=wp.vec3, device=device),
-            particle_dv=wp.zeros(capacity, dtype=float, device=device),
             particle_affine=wp.zeros(capacity, dtype=wp.mat33, device=device),
             particle_id=wp.zeros(capacity, dtype=wp.int64, device=device),
             particle_count=wp.zeros(1, dtype=wp.int32, device=device),
