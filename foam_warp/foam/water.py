@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import warp as wp
 
-from foam_warp.kernels import extrapolate, foam_water, p2g
-from foam_warp.sim.solver import EXTRAPOLATION_LAYERS
+from foam_warp.kernels import foam_water
 from foam_warp.sim.state import GridState
-from foam_warp.sim.transfer import particles_to_grid
+from foam_warp.sim.transfer import extrapolate_faces, mark_cells, particles_to_grid
 
 
 class FoamWater:
@@ -66,12 +65,6 @@ class FoamWater:
         f, s, g = self.fields, self._scratch, self.grid
         self.set_clock(0, step_dt)
         particles_to_grid(g, water, f, s, apic=False)
-        p2g.clear_cells(f.cell_type)
-        self.solids.mark_cells(self.clock, f.cell_type)
-        p2g.mark_fluid(water.particle_x, water.particle_count, g.lower, g.dx, f.cell_type)
-        for axis, c in enumerate("uvw"):
-            extrapolate.extrapolate_velocity(
-                f.cell_type, axis, EXTRAPOLATION_LAYERS, getattr(f, f"face_{c}"),
-                getattr(s, f"face_{c}_tmp"), getattr(s, f"face_{c}_valid_a"), getattr(s, f"face_{c}_valid_b"),
-            )
+        mark_cells(g, water, self.solids, self.clock, f.cell_type)
+        extrapolate_faces(f, s)
         self.solids.set_boundary_faces(self.clock, f.cell_type, f.face_u, f.face_v, f.face_w)

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from ..kernels import advect, extrapolate, frame_stats, g2p, p2g, substeps
+from ..kernels import advect, frame_stats, g2p, substeps
 from .emitters import EmitterSet, seed_blocks
 from .forces import BodyForces
 from .graph import GraphCache
@@ -31,10 +31,9 @@ from .grid import Grid
 from .pressure import PressureSolver
 from .solids import SolidSet
 from .state import GridState, TransferState, WaterState
-from .transfer import particles_to_grid
+from .transfer import extrapolate_faces, mark_cells, particles_to_grid
 
 MAX_SUBSTEPS = 64
-EXTRAPOLATION_LAYERS = 4
 STEP_RECORD = 1024
 """Steps whose substep counts one frame's statistics can hold (the device record's size)."""
 
@@ -186,18 +185,10 @@ class FlipSolver:
         particles_to_grid(self.grid, self.water, self.fields, self.scratch, self.transfer == "apic")
 
     def _mark_cells(self) -> None:
-        f = self.fields
-        p2g.clear_cells(f.cell_type)
-        self.solids.mark_cells(self.sim_time, f.cell_type)
-        p2g.mark_fluid(self.water.particle_x, self.water.particle_count, self.grid.lower, self.grid.dx, f.cell_type)
+        mark_cells(self.grid, self.water, self.solids, self.sim_time, self.fields.cell_type)
 
     def _extrapolate(self) -> None:
-        f, s = self.fields, self.scratch
-        for axis, c in enumerate("uvw"):
-            extrapolate.extrapolate_velocity(
-                f.cell_type, axis, EXTRAPOLATION_LAYERS, getattr(f, f"face_{c}"),
-                getattr(s, f"face_{c}_tmp"), getattr(s, f"face_{c}_valid_a"), getattr(s, f"face_{c}_valid_b"),
-            )
+        extrapolate_faces(self.fields, self.scratch)
 
     def _g2p(self) -> None:
         w, f, s = self.water, self.fields, self.scratch

@@ -1,4 +1,7 @@
-"""Particle-to-grid transfer of the water: the scatter on the CPU, sort and gather on CUDA.
+"""Particle-to-grid transfer of the water (the scatter on the CPU, sort and gather on CUDA), and
+the two grid stages that follow it wherever a grid is built from the particles: marking the cell
+types and extrapolating the face velocities into the air. The solver (every substep) and the
+foam's rebuilt fields (foam_warp/foam/water.py) both call these, so they build a grid the same way.
 
 ``kernels/p2g.py`` describes both. The CPU keeps the serial atomic scatter: it is deterministic
 there and the gather's re-reading of neighbour cells would cost the one-thread CPU kernels several
@@ -8,11 +11,13 @@ one except for the sort's copy. Both give the same face velocities up to float r
 """
 from __future__ import annotations
 
-from ..kernels import p2g
+from ..kernels import extrapolate, p2g
 from .grid import Grid
 from .state import GridState, TransferState, WaterState
 
 METHODS = ("scatter", "gather")
+EXTRAPOLATION_LAYERS = 4
+"""Layers of air cells the face velocities are extended into before G2P and advection."""
 
 
 def default_method(device) -> str:
@@ -43,3 +48,22 @@ def particles_to_grid(grid: Grid, water: WaterState, fields: GridState, scratch:
         )
     else:
         raise ValueError(f"P2G method must be one of {METHODS}, got {method!r}")
+
+
+def mark_cells(grid: Grid, water: WaterState, solids, sim_time, cell_type) -> None:
+    """``cell_type``: SOLID inside the solids at ``sim_time[0]`` (device clock, s), FLUID where a live
+    particle lies, AIR elsewhere."""
+    p2g.clear_cells(cell_type)
+    solids.mark_cells(sim_time, cell_type)
+    p2g.mark_fluid(water.particle_x, water.particle_count, grid.lower, grid.dx, cell_type)
+
+
+def extrapolate_faces(fields: GridState, scratch: TransferState) -> None:
+    """Extends ``fields.face_*`` ``EXTRAPOLATION_LAYERS`` cells into the air (``kernels/extrapolate.py``),
+    with ``scratch``'s ping-pong buffers."""
+    f, s = fields, scratch
+    for axis, c in enumerate("uvw"):
+        extrapolate.extrapolate_velocity(
+            f.cell_type, axis, EXTRAPOLATION_LAYERS, getattr(f, f"face_{c}"),
+            getattr(s, f"face_{c}_tmp"), getattr(s, f"face_{c}_valid_a"), getattr(s, f"face_{c}_valid_b"),
+        )
