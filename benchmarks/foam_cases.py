@@ -168,7 +168,7 @@ def bench_advect(device, n_foam: int | None = None, resolution: int = 128, repea
 
 def _two_boxes(grid: Grid, device):
     """The two rotating boxes of scenes/two_boxes.yaml."""
-    from foam_warp.scene.schema import SolidConfig
+    from foam_warp.scene.objects import SolidConfig
     from foam_warp.sim.solids import SolidSet
 
     configs = [

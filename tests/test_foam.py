@@ -12,7 +12,7 @@ from foam_warp.foam.system import BUBBLE_DRAG, BUBBLE_RISE, AIR_DRAG, FoamSystem
 from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, render_preview, write_preview
 from foam_warp.kernels import foam_emit, marching_squares
 from foam_warp.kernels.common import FLUID
-from foam_warp.scene.schema import SolidConfig
+from foam_warp.scene.objects import SolidConfig
 from foam_warp.screen.camera import Camera
 from foam_warp.screen.maps import MapState
 from foam_warp.sim.solids import SolidSet

@@ -1,4 +1,6 @@
-"""The value types of the scene schema and their bounds (used by ``schema``).
+"""The building blocks of the scene schema (``schema``, ``objects``): the value types and their
+bounds, the strict base model, the error a validator raises at a key, and the check of the keys
+that belong to one shape or type.
 
 Every size, count, coordinate and string of a scene has an upper bound here, chosen far
 beyond any real scene and low enough that no finite value overflows float32 on the device,
@@ -10,9 +12,9 @@ import math
 import unicodedata
 from typing import Annotated
 
-from pydantic import AfterValidator, BeforeValidator, Field
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
-from .errors import show_value
+from .errors import format_key_path, show_value
 
 
 def _fixed_list(n: int, what: str):
@@ -77,3 +79,46 @@ Direction = Annotated[Vec3, AfterValidator(_unit)]
 Positive = Annotated[float, Field(gt=0)]
 Length = Annotated[float, Field(gt=0, le=MAX_MAGNITUDE)]
 """A positive length (m) of at most MAX_MAGNITUDE."""
+
+
+class InvalidAt(ValueError):
+    """A validation problem at ``path`` (a loc tuple) below the model that raised it.
+
+    Raised inside validators; the loader appends ``path`` to pydantic's location so the
+    message names the exact key (``solids[1].center``)."""
+
+    def __init__(self, path: tuple, reason: str):
+        self.path = tuple(path)
+        self.reason = reason
+        super().__init__(f"{format_key_path(self.path)}: {reason}")
+
+
+REQUIRED = ...
+"""Marks a shape- or type-specific key that must be given (see ``check_variant``)."""
+
+
+def check_variant(model: BaseModel, selector: str, spec: dict[str, dict[str, object]]) -> None:
+    """Checks the keys that belong to one value of ``selector`` (a shape or a motion type).
+
+    ``spec[kind]`` maps each key used by ``kind`` to its default (``REQUIRED`` or None for
+    none). Keys of other kinds must be absent (None); missing defaults are filled in."""
+    kind = getattr(model, selector)
+    own = spec[kind]
+    specific = set().union(*spec.values())
+    for name in type(model).model_fields:
+        if name not in specific:
+            continue
+        value = getattr(model, name)
+        if name not in own:
+            if value is not None:
+                raise InvalidAt((name,), f"not used by {selector} {kind}")
+        elif value is None:
+            if own[name] is REQUIRED:
+                raise InvalidAt((name,), f"required for {selector} {kind}")
+            setattr(model, name, own[name])
+
+
+class StrictModel(BaseModel):
+    """Unknown keys are errors, no number is read from a string, non-finite numbers are rejected."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)

@@ -14,7 +14,8 @@ from pathlib import Path
 from pydantic import BaseModel, ValidationError
 
 from .errors import SceneError, format_key_path, show_value
-from .schema import InvalidAt, Scene
+from .fields import InvalidAt
+from .schema import Scene
 from .yaml_reader import MAX_SCENE_BYTES, parse_yaml
 
 SUPPORTED_VERSIONS = (1,)

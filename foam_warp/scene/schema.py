@@ -1,4 +1,5 @@
-"""The scene file schema (DESIGN.md section 4): strict pydantic models, one per section.
+"""The scene file schema (DESIGN.md section 4): strict pydantic models, one per section (the
+solids, emitters and forces, and their motion, in ``objects``; the value types in ``fields``).
 
 Strict means: unknown keys are errors, a number is never read from a string (an int is
 accepted where a float is expected), booleans are only ``true``/``false``, non-finite
@@ -22,58 +23,18 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
+from pydantic import Field, ValidationInfo, model_validator
 
 from ..sim.grid import Grid
-from ..sim.obj import ObjError, read_obj
-from .errors import format_key_path
-from .fields import (FLOAT32_MAX, MAX_FILTER_SIZE, MAX_FRAMES, MAX_KEYFRAMES, MAX_LIST, MAX_MAGNITUDE, MAX_MAP_NODES,
-                     MAX_NAME, MAX_SEED, MAX_SPLAT_RADIUS_CELLS, MAX_STEPS_PER_FRAME, MIN_EXTENT, Direction, Length,
-                     Positive, Real, Text, Vec3, _fixed_list, _unit)
+from ..sim.obj import ObjError
+from .fields import (FLOAT32_MAX, MAX_FILTER_SIZE, MAX_FRAMES, MAX_LIST, MAX_MAGNITUDE, MAX_MAP_NODES, MAX_NAME,
+                     MAX_SEED, MAX_SPLAT_RADIUS_CELLS, MAX_STEPS_PER_FRAME, MIN_EXTENT, REQUIRED, Direction, InvalidAt,
+                     Length, Positive, StrictModel, Text, Vec3, _fixed_list, check_variant)
+from .objects import EmitterConfig, ForceConfig, SolidConfig
 
 
-class InvalidAt(ValueError):
-    """A validation problem at ``path`` (a loc tuple) below the model that raised it.
 
-    Raised inside validators; the loader appends ``path`` to pydantic's location so the
-    message names the exact key (``solids[1].center``)."""
-
-    def __init__(self, path: tuple, reason: str):
-        self.path = tuple(path)
-        self.reason = reason
-        super().__init__(f"{format_key_path(self.path)}: {reason}")
-
-
-REQUIRED = ...
-"""Marks a shape- or type-specific key that must be given (see ``_check_variant``)."""
-
-
-def _check_variant(model: BaseModel, selector: str, spec: dict[str, dict[str, object]]) -> None:
-    """Checks the keys that belong to one value of ``selector`` (a shape or a motion type).
-
-    ``spec[kind]`` maps each key used by ``kind`` to its default (``REQUIRED`` or None for
-    none). Keys of other kinds must be absent (None); missing defaults are filled in."""
-    kind = getattr(model, selector)
-    own = spec[kind]
-    specific = set().union(*spec.values())
-    for name in type(model).model_fields:
-        if name not in specific:
-            continue
-        value = getattr(model, name)
-        if name not in own:
-            if value is not None:
-                raise InvalidAt((name,), f"not used by {selector} {kind}")
-        elif value is None:
-            if own[name] is REQUIRED:
-                raise InvalidAt((name,), f"required for {selector} {kind}")
-            setattr(model, name, own[name])
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
-
-
-class TimeConfig(_Model):
+class TimeConfig(StrictModel):
     """Time stepping and output frames."""
 
     dt: float = Field(1.0 / 60.0, gt=0, description="step length (s); each step is split into CFL-limited substeps; at most one frame")
@@ -91,7 +52,7 @@ class TimeConfig(_Model):
         return self
 
 
-class DomainConfig(_Model):
+class DomainConfig(StrictModel):
     """The simulated box; particles never leave it."""
 
     lower: Vec3 = Field((0.0, 0.0, 0.0), description="lower corner (m)")
@@ -107,7 +68,7 @@ class DomainConfig(_Model):
         return self
 
 
-class FluidBlock(_Model):
+class FluidBlock(StrictModel):
     """Water present at the start: a box (lower, upper) or a sphere (center, radius)."""
 
     shape: Literal["box", "sphere"] = Field("box", description="box | sphere")
@@ -118,7 +79,7 @@ class FluidBlock(_Model):
 
     @model_validator(mode="after")
     def _shape_keys(self):
-        _check_variant(self, "shape", {"box": {"lower": REQUIRED, "upper": REQUIRED},
+        check_variant(self, "shape", {"box": {"lower": REQUIRED, "upper": REQUIRED},
                                        "sphere": {"center": REQUIRED, "radius": REQUIRED}})
         if self.shape == "box":
             for a in range(3):
@@ -139,7 +100,7 @@ class FluidBlock(_Model):
         return 4.0 / 3.0 * math.pi * self.radius**3
 
 
-class FluidConfig(_Model):
+class FluidConfig(StrictModel):
     """The liquid: particle-grid transfer, particle density, gravity and initial blocks."""
 
     transfer: Literal["flip", "pic", "apic"] = Field("flip", description="flip (blended with PIC by flip_ratio) | pic | apic")
@@ -149,7 +110,7 @@ class FluidConfig(_Model):
     blocks: list[FluidBlock] = Field([], max_length=MAX_LIST, description="initial water; may be empty when emitters bring the water")
 
 
-class PressureConfig(_Model):
+class PressureConfig(StrictModel):
     """The pressure projection: preconditioned conjugate gradients."""
 
     preconditioner: Literal["jacobi", "mg"] = Field("mg", description="jacobi | mg (geometric multigrid V-cycle)")
@@ -157,171 +118,7 @@ class PressureConfig(_Model):
     max_iterations: int = Field(500, ge=1, le=100_000, description="CG iteration cap; a solve that reaches it is reported")
 
 
-class Keyframe(_Model):
-    """A pose of a keyframed object; poses are interpolated linearly between keyframes."""
-
-    time: float = Field(ge=0, le=1e9, description="time (s)")
-    position: Vec3 = Field(description="world position of the object's centre (m)")
-    rotation_deg: Vec3 = Field((0.0, 0.0, 0.0), description="rotation about the centre: Euler angles (degrees) applied about X, then Y, then Z (USD rotateXYZ)")
-
-
-class MotionConfig(_Model):
-    """Kinematic motion of a solid or an emitter, starting from its ``center`` at t = 0."""
-
-    type: Literal["static", "rotate", "translate", "keyframes"] = Field("static", description="static | rotate | translate | keyframes")
-    axis: Optional[Direction] = Field(None, description="rotate: rotation axis (default [0, 1, 0])")
-    pivot: Optional[Vec3] = Field(None, description="rotate: point on the axis (m); default the object's centre")
-    angular_velocity: Optional[Real] = Field(None, description="rotate: angular velocity (rad/s), right-handed about axis")
-    velocity: Optional[Vec3] = Field(None, description="translate: velocity (m/s)")
-    keyframes: Optional[list[Keyframe]] = Field(None, max_length=MAX_KEYFRAMES, description="keyframes: poses in increasing time; held before the first and after the last")
-
-    @model_validator(mode="after")
-    def _type_keys(self):
-        _check_variant(self, "type", {
-            "static": {},
-            "rotate": {"axis": (0.0, 1.0, 0.0), "pivot": None, "angular_velocity": REQUIRED},
-            "translate": {"velocity": REQUIRED},
-            "keyframes": {"keyframes": REQUIRED},
-        })
-        if self.type == "keyframes":
-            if not self.keyframes:
-                raise InvalidAt(("keyframes",), "must hold at least one keyframe")
-            for k in range(1, len(self.keyframes)):
-                prev, t = self.keyframes[k - 1].time, self.keyframes[k].time
-                if t <= prev:
-                    raise InvalidAt(("keyframes", k, "time"), f"must be > keyframes[{k - 1}].time = {prev:g} (got {t:g})")
-        return self
-
-    def poses(self, center: tuple) -> list[tuple[tuple, tuple, np.ndarray]]:
-        """The poses checked against the domain: (key path of the position, centre, 3x3 rotation)."""
-        if self.type == "keyframes":
-            return [(("motion", "keyframes", k, "position"), kf.position, euler_xyz_matrix(kf.rotation_deg))
-                    for k, kf in enumerate(self.keyframes)]
-        return [(("center",), center, np.eye(3))]
-
-
-def euler_xyz_matrix(rotation_deg) -> np.ndarray:
-    """Rotation matrix (acting on column vectors) of Euler angles applied about X, then Y, then Z."""
-    ax, ay, az = np.radians(rotation_deg)
-    rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
-    ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
-    rz = np.array([[np.cos(az), -np.sin(az), 0], [np.sin(az), np.cos(az), 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def _place(model) -> None:
-    """Resolves ``center`` and the rotation pivot of an object that has a ``motion``.
-
-    With keyframes motion the keyframes place the object: ``center`` may be left out (it
-    becomes the first keyframe's position) or must equal that position."""
-    motion = model.motion
-    if motion.type == "keyframes":
-        first = motion.keyframes[0].position
-        if model.center is None:
-            model.center = first
-        elif tuple(model.center) != tuple(first):
-            raise InvalidAt(("center",), f"must equal motion.keyframes[0].position {list(first)} with keyframes motion, or be left out")
-    elif model.center is None:
-        raise InvalidAt(("center",), "required key is missing")
-    if motion.type == "rotate" and motion.pivot is None:
-        motion.pivot = model.center
-
-
-SOLID_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"
-
-
-class SolidConfig(_Model):
-    """A kinematic solid: box, sphere, cylinder or triangle mesh (OBJ)."""
-
-    name: Optional[str] = Field(None, pattern=SOLID_NAME, max_length=MAX_NAME, description="USD prim name under /World/Solids; default solid_<index>")
-    shape: Literal["box", "sphere", "cylinder", "mesh"] = Field(description="box | sphere | cylinder | mesh")
-    center: Optional[Vec3] = Field(None, description="centre (m) at t = 0; for a mesh, where its local origin goes; optional with keyframes motion")
-    size: Optional[Annotated[tuple[Length, Length, Length], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
-    radius: Optional[Length] = Field(None, description="sphere, cylinder: radius (m)")
-    height: Optional[Length] = Field(None, description="cylinder: full height along axis (m)")
-    axis: Optional[Direction] = Field(None, description="cylinder: axis direction (default [0, 1, 0])")
-    path: Optional[Text] = Field(None, description="mesh: OBJ file, relative to the scene file's folder")
-    scale: Optional[Length] = Field(None, description="mesh: uniform scale of the OBJ's coordinates (default 1)")
-    motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
-
-    @model_validator(mode="after")
-    def _shape_keys(self):
-        _check_variant(self, "shape", {
-            "box": {"size": REQUIRED},
-            "sphere": {"radius": REQUIRED},
-            "cylinder": {"radius": REQUIRED, "height": REQUIRED, "axis": (0.0, 1.0, 0.0)},
-            "mesh": {"path": REQUIRED, "scale": 1.0},
-        })
-        if self.shape == "mesh" and not self.path.lower().endswith(".obj"):
-            raise InvalidAt(("path",), f"must be an OBJ file ending in .obj (got {self.path!r})")
-        _place(self)
-        return self
-
-    def bounds_at(self, center, rotation: np.ndarray, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-        """World bounding box (m) of the solid placed at ``center`` with ``rotation``."""
-        c = np.asarray(center, dtype=np.float64)
-        if self.shape == "box":
-            half = np.abs(rotation) @ (np.asarray(self.size) / 2.0)
-        elif self.shape == "sphere":
-            half = np.full(3, self.radius)
-        elif self.shape == "cylinder":
-            a = rotation @ np.asarray(self.axis)
-            half = np.abs(a) * self.height / 2.0 + self.radius * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
-        else:
-            # Every vertex, used by a face or not: sim/solids.py builds the mesh from the same file.
-            points = c + (read_obj(base_dir / self.path).points * self.scale) @ rotation.T
-            return points.min(axis=0), points.max(axis=0)
-        return c - half, c + half
-
-
-class EmitterConfig(_Model):
-    """A continuous source of water: box, sphere, or nozzle (a disc facing ``direction``)."""
-
-    shape: Literal["box", "sphere", "nozzle"] = Field(description="box | sphere | nozzle")
-    center: Optional[Vec3] = Field(None, description="centre (m) at t = 0; must lie inside the domain; optional with keyframes motion")
-    radius: Optional[Length] = Field(None, description="sphere, nozzle: radius (m)")
-    size: Optional[Annotated[tuple[Length, Length, Length], _fixed_list(3, "numbers")]] = Field(None, description="box: full edge lengths (m)")
-    direction: Optional[Direction] = Field(None, description="nozzle: normal of the disc (default: the direction of velocity)")
-    velocity: Vec3 = Field((0.0, 0.0, 0.0), description="velocity of the emitted water (m/s), in the emitter's frame (it turns with the emitter)")
-    rate: float = Field(gt=0, le=MAX_MAGNITUDE, description="volume of water emitted per second (m^3/s)")
-    start: float = Field(0.0, ge=0, le=1e9, description="time emission starts (s)")
-    stop: Optional[float] = Field(None, le=1e9, description="time emission stops (s); null for never")
-    motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
-
-    @model_validator(mode="after")
-    def _shape_keys(self):
-        _check_variant(self, "shape", {
-            "box": {"size": REQUIRED},
-            "sphere": {"radius": REQUIRED},
-            "nozzle": {"radius": REQUIRED, "direction": None},
-        })
-        if self.shape == "nozzle" and self.direction is None:
-            if not any(self.velocity):
-                raise InvalidAt(("direction",), "required for shape nozzle when velocity is zero")
-            self.direction = _unit(self.velocity)
-        if self.stop is not None and self.stop <= self.start:
-            raise InvalidAt(("stop",), f"must be > start = {self.start:g} (got {self.stop:g})")
-        _place(self)
-        return self
-
-    def emitted_volume(self, duration: float) -> float:
-        """Volume of water (m^3) this emitter adds during the first ``duration`` seconds."""
-        end = duration if self.stop is None else min(self.stop, duration)
-        return self.rate * max(0.0, end - self.start)
-
-
-class ForceConfig(_Model):
-    """An external force field: the vortex F = strength (axis x r) / (|r|^2 + softening)^2,
-    r the offset from the axis through ``center`` (the paper's tornado)."""
-
-    type: Literal["vortex"] = Field(description="vortex")
-    center: Vec3 = Field(description="a point on the vortex axis (m)")
-    axis: Direction = Field((0.0, 1.0, 0.0), description="vortex axis direction")
-    strength: float = Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX, description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense")
-    softening: float = Field(0.01, gt=0, le=FLOAT32_MAX, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
-
-
-class CameraConfig(_Model):
+class CameraConfig(StrictModel):
     """The projection camera of the screen-space maps (and /World/Camera in the USD)."""
 
     position: Optional[Vec3] = Field(None, description="eye position (m); default: in front of and above the domain, framing it")
@@ -338,7 +135,7 @@ class CameraConfig(_Model):
         return self
 
 
-class FilterConfig(_Model):
+class FilterConfig(StrictModel):
     """The adaptive binomial filter (Eq 6): size n* = |d| * alpha where |d| > eta, else 3."""
 
     alpha: float = Field(12.0, ge=0, le=FLOAT32_MAX, description="filter size per unit of acceleration |d|")
@@ -352,7 +149,7 @@ class FilterConfig(_Model):
         return self
 
 
-class ScreenConfig(_Model):
+class ScreenConfig(StrictModel):
     """The screen-space maps: Nx x Ny nodes, h pixels apart (W = Nx h, H = Ny h pixels)."""
 
     resolution: Annotated[tuple[Annotated[int, Field(ge=2, le=MAX_MAP_NODES)], Annotated[int, Field(ge=2, le=MAX_MAP_NODES)]],
@@ -365,7 +162,7 @@ class ScreenConfig(_Model):
 _Ramp = Annotated[tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]], _fixed_list(2, "numbers")]
 
 
-class FoamConfig(_Model):
+class FoamConfig(StrictModel):
     """Foam emission (Eq 12 and the Weber number as smooth ramps, a rate per area and time) and
     foam particle dynamics. The defaults need no per-scene tuning (README, "Foam")."""
 
@@ -388,14 +185,14 @@ class FoamConfig(_Model):
         return self
 
 
-class DenoiserConfig(_Model):
+class DenoiserConfig(StrictModel):
     """How the maps are cleaned before curvature and candidates."""
 
     kind: Literal["network", "binomial", "adaptive", "none"] = Field("network", description="network | binomial (n = 3) | adaptive | none")
     checkpoint: Text = Field("default", description="network: 'default' (the shipped weights) or a checkpoint path")
 
 
-class OutputConfig(_Model):
+class OutputConfig(StrictModel):
     """What is written, and where."""
 
     dir: Optional[Text] = Field(None, description="output folder, relative to the working directory; default out/<name>")
@@ -406,7 +203,7 @@ class OutputConfig(_Model):
                                   "state, about the simulation's device memory; only the newest is kept); 0 for none")
 
 
-class Scene(_Model):
+class Scene(StrictModel):
     """A whole scene file. Validate with ``foam_warp.scene.loader`` to get file-and-key errors."""
 
     version: Literal[1] = Field(1, description="scene file format version")
