@@ -11,7 +11,7 @@ import warp as wp
 from foam_warp.kernels import substeps
 from foam_warp.stage_clock import StageClock
 
-from test_flip import live, make_scene
+from test_flip_solver import live, make_scene
 
 CUDA = ["cuda:0"] if wp.is_cuda_available() else []
 
