@@ -18,7 +18,8 @@ counter and the emitter index, so runs are deterministic.
 """
 import warp as wp
 
-from . import boundary, common
+from . import common
+from .motion import MotionParams, motion_pose
 
 EMITTER_BOX = wp.constant(0)
 EMITTER_SPHERE = wp.constant(1)
@@ -43,7 +44,7 @@ class EmitterParams:
     rate: wp.array[wp.float64]
     start: wp.array[float]
     stop: wp.array[float]
-    motion: boundary.MotionParams
+    motion: MotionParams
 
 
 @wp.kernel
@@ -131,7 +132,7 @@ def emit_write_kernel(
     a = emit_t0[e]
     b = emit_t1[e]
     te = a + (b - a) * wp.randf(rng)
-    pose = boundary.motion_pose(params.motion, e, te)
+    pose = motion_pose(params.motion, e, te)
     rot = wp.transform_get_rotation(pose)
     vel = wp.quat_rotate(rot, params.velocity[e])
     size = params.size[e]

@@ -6,17 +6,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from foam_warp.kernels import boundary, common
+from foam_warp.kernels import boundary, common, motion
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.obj import ObjError, read_obj
-from foam_warp.sim.solids import (
-    SolidSet,
-    is_closed_oriented,
-    quat_from_axis_angle,
-    quat_rotate,
-    quat_to_matrix,
-    signed_volume,
-)
+from foam_warp.sim.motion import quat_from_axis_angle, quat_rotate, quat_to_matrix
+from foam_warp.sim.solids import SolidSet, is_closed_oriented, signed_volume
 
 MESHES = Path(__file__).resolve().parents[1] / "scenes" / "meshes"
 SCENES = MESHES.parent
@@ -160,7 +154,7 @@ def motion_cases():
 
 def device_matrices(solids, t):
     pose = wp.empty(solids.count, dtype=wp.transform, device=solids.device)
-    boundary.evaluate_poses(solids.params.motion, t, pose)
+    motion.evaluate_poses(solids.params.motion, t, pose)
     out = []
     for tf in pose.numpy():
         m = np.eye(4)

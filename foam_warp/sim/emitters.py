@@ -12,7 +12,7 @@ import warp as wp
 
 from foam_warp.kernels import emitters as kemit
 from foam_warp.sim.grid import Grid
-from foam_warp.sim.solids import HostMotion, cfg_get, motion_params, object_center, unit
+from foam_warp.sim.motion import HostMotion, cfg_get, motion_params, object_center, unit
 
 EMITTER_SHAPES = {"box": 0, "sphere": 1, "nozzle": 2}
 
