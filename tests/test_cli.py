@@ -9,17 +9,9 @@ import pytest
 import warp as wp
 
 from foam_warp import run
+from tiny_scenes import TINY
 
 SCENES = Path(__file__).parents[1] / "scenes"
-
-TINY = """\
-name: tiny
-time: {dt: 0.02, fps: 25, frames: 2}
-domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
-fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
-foam: {enabled: false}
-denoiser: {kind: none}
-"""
 
 
 REPO = Path(__file__).resolve().parents[1]

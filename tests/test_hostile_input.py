@@ -15,15 +15,7 @@ import torch
 from foam_warp import run
 from foam_warp.scene.loader import load_scene
 from foam_warp.scene.yaml_reader import MAX_DEPTH, MAX_SCENE_BYTES
-
-TINY = """\
-name: tiny
-time: {dt: 0.02, fps: 25, frames: 2}
-domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
-fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
-foam: {enabled: false}
-denoiser: {kind: none}
-"""
+from tiny_scenes import TINY
 
 ALIAS_BOMB = "mystery:\n  a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
     f"  {chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(9))

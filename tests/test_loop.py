@@ -14,19 +14,12 @@ import pytest
 
 pxr = pytest.importorskip("pxr")
 from pxr import Sdf  # noqa: E402
+from tiny_scenes import TANK  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DAM = REPO / "scenes" / "dam_break.yaml"
 SMALL = ["--device", "cpu", "--set", "domain.resolution=12", "--set", "screen.resolution=[40, 30]",
          "--set", "foam.max_particles=20000", "--set", "denoiser.kind=adaptive"]
-TANK = """\
-name: tank
-time: {dt: 0.02, fps: 25, frames: 6}
-domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
-fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
-foam: {enabled: false}
-denoiser: {kind: none}
-"""
 
 
 def env():

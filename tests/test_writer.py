@@ -10,6 +10,7 @@ import warp as wp
 
 from foam_warp.io import manifest
 from foam_warp.io.writer import BackgroundWriter, HostSnapshots, WriterError
+from tiny_scenes import TANK
 
 
 def test_jobs_run_in_order_on_one_thread_and_close_joins():
@@ -96,16 +97,6 @@ def test_records_append_and_skip_a_torn_line(tmp_path):
     assert [r["frame"] for r in manifest.read_records(path)] == [1, 2, 3]
     assert [r["frame"] for r in manifest.keep_records(path, 2)] == [1, 2]
     assert path.read_text().count("\n") == 2 and manifest.read_records(tmp_path / "absent") == []
-
-
-TANK = """\
-name: tank
-time: {dt: 0.02, fps: 25, frames: 6}
-domain: {upper: [0.5, 0.5, 0.5], resolution: 8}
-fluid: {particles_per_cell: 2, blocks: [{lower: [0, 0, 0], upper: [0.5, 0.2, 0.5]}]}
-foam: {enabled: false}
-denoiser: {kind: none}
-"""
 
 
 def test_guard_stops_on_non_finite_or_fast_water_and_reports_the_cap_once(tmp_path, device):
