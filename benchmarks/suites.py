@@ -49,7 +49,7 @@ class Case:
     x: float | None = None  # its value on that axis (particle count; cells per axis)
     peers: Callable[[dict], list[dict]] | None = None
     yardstick: dict | None = None  # DESIGN.md section 8, for this device kind and size
-    target_ms: float | None = None  # issue 6 paper-scale target
+    target_ms: float | None = None  # the paper-scale target (TARGETS)
     target_of: str = "median_ms"  # the record field the target applies to
 
 
