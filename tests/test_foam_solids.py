@@ -2,7 +2,6 @@
 tiny dam break and two_boxes' rotating boxes, every frame, every foam particle."""
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from foam_warp.scene.loader import load_scene
