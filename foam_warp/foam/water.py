@@ -36,7 +36,7 @@ class FoamWater:
     them: every one is rewritten from the water and ``end_step`` before it is read).
     """
 
-    def __init__(self, grid, capacity: int, solids, scratch, device, with_fields: bool = True):
+    def __init__(self, grid, capacity: int, solids, scratch, device, with_fields: bool):
         self.grid = grid
         self.solids = solids
         self.device = wp.get_device(device)
