@@ -49,7 +49,7 @@ class Case:
     x: float | None = None  # its value on that axis (particle count; cells per axis)
     peers: Callable[[dict], list[dict]] | None = None
     yardstick: dict | None = None  # DESIGN.md section 8, for this device kind and size
-    target_ms: float | None = None  # issue 6 paper-scale target
+    target_ms: float | None = None  # the paper-scale target (TARGETS)
     target_of: str = "median_ms"  # the record field the target applies to
 
 
@@ -84,7 +84,6 @@ class Plan:
     newton_dx: float | None = None  # the Newton peer's dam break (benchmarks.newton_peer) at this cell size
 
 
-SMALL_SCREEN = ["screen.resolution=[100, 75]"]
 # Frames of the dam break compared with Blender FLIP Fluids are timed from frame 16 (t = 0.5 s), with
 # the column collapsed and running up the far wall, rather than while it is still nearly at rest.
 YARDSTICK_WARMUP_FRAMES = 15

@@ -18,7 +18,8 @@ counter and the emitter index, so runs are deterministic.
 """
 import warp as wp
 
-from . import boundary, common
+from . import common
+from .motion import MotionParams, motion_pose
 
 EMITTER_BOX = wp.constant(0)
 EMITTER_SPHERE = wp.constant(1)
@@ -43,7 +44,7 @@ class EmitterParams:
     rate: wp.array[wp.float64]
     start: wp.array[float]
     stop: wp.array[float]
-    motion: boundary.MotionParams
+    motion: MotionParams
 
 
 @wp.kernel
@@ -120,7 +121,6 @@ def emit_write_kernel(
     emit_step: wp.array[wp.int32],
     particle_x: wp.array[wp.vec3],
     particle_v: wp.array[wp.vec3],
-    particle_dv: wp.array[float],
     particle_affine: wp.array[wp.mat33],
     particle_id: wp.array[wp.int64],
 ):
@@ -132,7 +132,7 @@ def emit_write_kernel(
     a = emit_t0[e]
     b = emit_t1[e]
     te = a + (b - a) * wp.randf(rng)
-    pose = boundary.motion_pose(params.motion, e, te)
+    pose = motion_pose(params.motion, e, te)
     rot = wp.transform_get_rotation(pose)
     vel = wp.quat_rotate(rot, params.velocity[e])
     size = params.size[e]
@@ -156,7 +156,6 @@ def emit_write_kernel(
     i = emit_base[e] + j
     particle_x[i] = x
     particle_v[i] = vel
-    particle_dv[i] = 0.0
     particle_affine[i] = wp.mat33(0.0)
     particle_id[i] = emit_id[e] + wp.int64(j)
 
@@ -172,7 +171,6 @@ def emit_particles(
     next_id,
     particle_x,
     particle_v,
-    particle_dv,
     particle_affine,
     particle_id,
 ):
@@ -203,6 +201,6 @@ def emit_particles(
             params, wp.uint32(int(seed) & 0xFFFFFFFF), scratch.emit_n, scratch.emit_base, scratch.emit_id, scratch.emit_t0,
             scratch.emit_t1, scratch.emit_step,
         ],
-        outputs=[particle_x, particle_v, particle_dv, particle_affine, particle_id],
+        outputs=[particle_x, particle_v, particle_affine, particle_id],
         device=device,
     )

@@ -16,17 +16,16 @@ from __future__ import annotations
 
 import warp as wp
 
-from foam_warp.kernels import extrapolate, foam_water, p2g
-from foam_warp.sim.solver import EXTRAPOLATION_LAYERS
+from foam_warp.kernels import foam_water
 from foam_warp.sim.state import GridState
-from foam_warp.sim.transfer import particles_to_grid
+from foam_warp.sim.transfer import extrapolate_faces, mark_cells, particles_to_grid
 
 
 class FoamWater:
     """Rebuilt grid fields and the per-particle accelerations, for ``capacity`` water particles.
 
-    ``fields`` (GridState: face_u/v/w in m/s, cell_type) is what FoamSystem advects and emits
-    with; ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
+    ``fields`` (GridState: face_u/v/w in m/s, cell_type; allocated only ``with_fields``, i.e. with
+    foam) is what FoamSystem advects and emits with; ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
     float, m/s) what the splat reads as D; ``end_step`` ((1,) int32) the index of the interval's
     last step (set by the caller); ``clock`` ((1,) float, s) the time the solids are placed at.
 
@@ -37,11 +36,11 @@ class FoamWater:
     them: every one is rewritten from the water and ``end_step`` before it is read).
     """
 
-    def __init__(self, grid, capacity: int, solids, scratch, device):
+    def __init__(self, grid, capacity: int, solids, scratch, device, with_fields: bool):
         self.grid = grid
         self.solids = solids
         self.device = wp.get_device(device)
-        self.fields = GridState.allocate(grid, self.device)
+        self.fields = GridState.allocate(grid, self.device) if with_fields else None
         self._scratch = scratch
         self.accelerations = wp.zeros(capacity, dtype=wp.vec3, device=self.device)
         self.dv = wp.zeros(capacity, dtype=float, device=self.device)
@@ -66,12 +65,6 @@ class FoamWater:
         f, s, g = self.fields, self._scratch, self.grid
         self.set_clock(0, step_dt)
         particles_to_grid(g, water, f, s, apic=False)
-        p2g.clear_cells(f.cell_type)
-        self.solids.mark_cells(self.clock, f.cell_type)
-        p2g.mark_fluid(water.particle_x, water.particle_count, g.lower, g.dx, f.cell_type)
-        for axis, c in enumerate("uvw"):
-            extrapolate.extrapolate_velocity(
-                f.cell_type, axis, EXTRAPOLATION_LAYERS, getattr(f, f"face_{c}"),
-                getattr(s, f"face_{c}_tmp"), getattr(s, f"face_{c}_valid_a"), getattr(s, f"face_{c}_valid_b"),
-            )
+        mark_cells(g, water, self.solids, self.clock, f.cell_type)
+        extrapolate_faces(f, s)
         self.solids.set_boundary_faces(self.clock, f.cell_type, f.face_u, f.face_v, f.face_w)
