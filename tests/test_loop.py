@@ -98,10 +98,10 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
     killed_at = records(run)[-1]["frame"]
     assert killed_at < frames, "the run finished before it was killed"
     # A kill during a checkpoint write can leave its temporary file (".NNNN.tmp-<hex>.npz"): not a checkpoint.
-    kept = [p for p in (run / "checkpoints").glob("*.npz") if p.stem.isdigit()]
-    checkpoint = max(int(p.stem) for p in kept)
+    saved = [p for p in (run / "checkpoints").glob("*.npz") if p.stem.isdigit()]
+    checkpoint = max(int(p.stem) for p in saved)
     # Only the newest is kept (a kill between the new one's rename and the old one's removal leaves two).
-    assert checkpoint >= 4 and len(kept) in (1, 2)
+    assert checkpoint >= 4 and len(saved) in (1, 2)
     kept = {f: (run / "frames" / f"{f:04d}.usdc").stat().st_mtime_ns for f in range(1, checkpoint + 1)}
 
     resumed = cli(*args, "--out", "run", "--resume", cwd=tmp_path)
