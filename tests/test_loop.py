@@ -213,6 +213,18 @@ def test_overwrite_removes_only_the_earlier_runs_files(tmp_path):
     assert root_end(run, "tank") == 3 and len(records(run)) == 3
 
 
+def test_overwrite_keeps_a_users_file_named_like_a_frame(tmp_path):
+    """frames/0099.usdc was never written by the 6-frame run: --overwrite must leave it."""
+    (tmp_path / "tank.yaml").write_text(TANK)
+    assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0
+    run = tmp_path / "run"
+    (run / "frames" / "0099.usdc").write_bytes(b"a user's layer")
+    again = cli("tank.yaml", "--device", "cpu", "--out", "run", "--frames", 3, "--overwrite", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert (run / "frames" / "0099.usdc").read_bytes() == b"a user's layer"
+    assert not (run / "frames" / "0004.usdc").exists() and root_end(run, "tank") == 3
+
+
 def test_overwrite_never_goes_through_a_link(tmp_path):
     (tmp_path / "tank.yaml").write_text(TANK)
     assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0

@@ -313,8 +313,9 @@ def test_resume_continues_the_cache(tmp_path):
     for frame in COUNTS:
         check_frame(stage, frame)
 
-    fresh = make_writer(tmp_path, resume=False)     # a new run starts an empty cache
-    assert fresh.frames_written == [] and not list((tmp_path / "frames").glob("*.usdc"))
+    fresh = make_writer(tmp_path, resume=False)     # a new run starts an empty cache; removing the
+    assert fresh.frames_written == []               # earlier files is --overwrite's (io/outdir.py)
+    assert sorted(p.name for p in (tmp_path / "frames").glob("*.usdc")) == ["0001.usdc", "0002.usdc", "0003.usdc"]
     fresh.close()
     stage = open_stage(tmp_path)
     assert stage.GetPrimAtPath("/World/Water").GetAttribute("ids").GetTimeSamples() == []

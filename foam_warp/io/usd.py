@@ -103,7 +103,8 @@ class UsdWriter:
     ``water_radius``, ``foam_radius``: sphere prototype radii in m.
     ``resume``: keep the frames ``start_frame, start_frame + 1, ...`` already in ``frames/``
     (up to ``last_frame`` when given) and continue after them; the other frame layers there are
-    removed, after the root stopped naming them.
+    removed, after the root stopped naming them. Without ``resume`` no existing file in
+    ``frames/`` is removed (a frame this run writes replaces its file atomically).
     """
 
     def __init__(self, out_dir: str | Path, name: str, fps: float, start_frame: int,
@@ -141,13 +142,13 @@ class UsdWriter:
         self.frames_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temps(self.out_dir)
         remove_stale_temps(self.frames_dir)
-        found = scan_frames(self.frames_dir)
-        if resume:
-            while self.last_complete + 1 in found and (last_frame is None or self.last_complete < last_frame):
-                self.last_complete += 1
-            stale = [name for f, name in found.items() if f > self.last_complete]
-        else:
-            stale = list(found.values())
+        # A fresh run leaves frame-named files alone: the root names only frames this run writes,
+        # and the earlier run's layers are --overwrite's to remove (io/outdir.py: only the files
+        # that run wrote, never a user's file that looks like a frame).
+        found = scan_frames(self.frames_dir) if resume else {}
+        while self.last_complete + 1 in found and (last_frame is None or self.last_complete < last_frame):
+            self.last_complete += 1
+        stale = [name for f, name in found.items() if f > self.last_complete]
         export_layer(topology.GetRootLayer(), self.topology_path)
         self._write_clip_manifest()
         self._write_root()
