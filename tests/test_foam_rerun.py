@@ -88,9 +88,10 @@ def test_rerun_with_a_changed_foam_key_differs(cached, tmp_path):
 
 @pytest.mark.parametrize("change, fragment", [
     (["time.fps=24"], "time.fps"),
-    (["domain.resolution=20"], "different scene (domain differ)"),
+    (["domain.resolution=20"], "different scene: domain.resolution ("),
+    (["time.dt=0.01"], "different scene: time.dt ("),
     (["foam.every_step=true"], "foam.every_step"),
-    (["time.frames=5"], "lacks frame 4"),
+    (["time.frames=5"], "lacks frame 4 (it ends at frame 3: pass --frames 3 or fewer)"),
 ])
 def test_refusals(cached, tmp_path, capsys, change, fragment):
     args = [str(SCENE), "--device", "cpu", "--out", str(tmp_path / "x"), "--water-from", str(cached)]

@@ -95,13 +95,17 @@ class WaterCache:
         if cached_fps != scene.time.fps:
             raise UserError(f"time.fps: the scene runs at {scene.time.fps} fps, the water cache at {cached_fps} ({where})")
         ours, theirs = water_sections(scene.resolved_dict()), water_sections(self.resolved)
-        differ = [k for k in ours if ours[k] != theirs[k]]
+        from foam_warp.io.outdir import scene_changes
+
+        differ = [c if len(c) <= 80 else c.split(" (", 1)[0] + " (differs)" for c in scene_changes(theirs, ours)]
         if differ:
-            raise UserError(f"{where}: the cache was made from a different scene ({', '.join(differ)} differ)")
+            raise UserError(f"{where}: the cache was made from a different scene: " + "; ".join(differ[:6])
+                            + (" ..." if len(differ) > 6 else ""))
         missing = [f for f in range(1, scene.time.frames + 1) if f not in self.frames or not self.frames[f].is_file()]
         if missing:
+            last = max((f for f in self.frames if f < missing[0]), default=0)
             raise UserError(f"time.frames: {scene.time.frames} frames asked, the cache in {self.folder} lacks frame "
-                            f"{missing[0]}")
+                            f"{missing[0]} (it ends at frame {last}: pass --frames {last} or fewer)")
         if self._sample(1, "accelerations") is None:
             raise UserError(f"{where}: the cache has no water accelerations ({self._frame_path(1)}, "
                             f"{self._water}.accelerations): re-run the water with this version of foam_warp")
