@@ -83,6 +83,20 @@ def test_false_colour_png(tmp_path):
     assert np.array_equal(other[:12 + 14], img[:12 + 14])
 
 
+def test_colour_bar_on_a_narrow_map_keeps_its_text_apart():
+    """At 200 px the numbers and the curvature label share a line; at 100 px (a small screen) the
+    label moves to a line of its own instead of being drawn over the numbers."""
+    label = "mean curvature F* (1/m)"
+    wide = exr.colour_bar(200, -46.9, 46.9, label)
+    assert wide.shape == (exr.BAR_HEIGHT, 200, 3)
+    narrow = exr.colour_bar(100, -46.9, 46.9, label)
+    assert narrow.shape == (exr.BAR_HEIGHT + exr.BAR_LINE, 100, 3)
+    first = (narrow[14:14 + exr.BAR_LINE, :, 0] > 96).any(axis=0)   # columns inked on the numbers' line
+    assert first[:20].any() and first[-20:].any() and not first[40:60].any()   # -46.9 ... 46.9, nothing between
+    second = (narrow[14 + exr.BAR_LINE:, :, 0] > 96).any(axis=0)
+    assert second.sum() > 50   # the label, on its own line
+
+
 def test_maps_from_a_splat_round_trip(device, tmp_path):
     screen = SimpleNamespace(resolution=[32, 24], spacing=2.0, particle_radius=0.06,
                              filter=SimpleNamespace(alpha=12.0, eta=0.05, max_size=15))

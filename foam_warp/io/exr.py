@@ -140,7 +140,10 @@ def false_colour(array: np.ndarray, mask: np.ndarray, vmin: float | None = None,
 
 
 BAR_HEIGHT = 34
-"""Rows of the colour bar under a false-colour map: a gradient and a line of text."""
+"""Rows of the colour bar under a false-colour map: a gradient and a line of text (a map too
+narrow for the numbers and the label on one line gets a second line, ``BAR_LINE`` rows more)."""
+BAR_LINE = 14
+_GAP = 6   # pixels between the numbers and the label on one line
 
 
 def _number(v: float) -> str:
@@ -150,23 +153,36 @@ def _number(v: float) -> str:
 def colour_bar(width: int, vmin: float, vmax: float, label: str) -> np.ndarray:
     """RGB uint8 strip (BAR_HEIGHT, width, 3): the Turbo gradient from ``vmin`` (left) to ``vmax``
     (right) over the full width, then ``vmin``, ``label`` (the quantity and its units) and ``vmax``
-    in white on black, drawn with pillow's built-in font."""
+    in white on black, drawn with pillow's built-in font. Where they do not fit on one line the
+    label goes on a line of its own under the numbers (BAR_HEIGHT + BAR_LINE rows), in a smaller
+    font where the map is narrower than the label."""
     from PIL import Image, ImageDraw, ImageFont
 
     width = int(width)
-    strip = np.zeros((BAR_HEIGHT, width, 3), np.uint8)
+    font = ImageFont.load_default(size=11)
+    lo, hi = _number(vmin), _number(vmax)
+    measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    lo_w, hi_w, label_w = (measure.textlength(text, font=font) for text in (lo, hi, label))
+    one_line = lo_w + label_w + hi_w + 2 * _GAP + 2 <= width
+    strip = np.zeros((BAR_HEIGHT + (0 if one_line else BAR_LINE), width, 3), np.uint8)
     t = (np.arange(width) + 0.5) / max(width, 1)
     strip[2:12] = np.round(turbo(t) * 255.0).astype(np.uint8)[None]
     image = Image.fromarray(strip)
     draw = ImageDraw.Draw(image)
-    font = ImageFont.load_default(size=11)
-    lo, hi = _number(vmin), _number(vmax)
     y = 15
     draw.text((1, y), lo, fill=(255, 255, 255), font=font)
-    hi_w = draw.textlength(hi, font=font)
-    draw.text((width - 1 - hi_w, y), hi, fill=(255, 255, 255), font=font)
-    label_w = draw.textlength(label, font=font)
-    draw.text((max((width - label_w) / 2.0, 0.0), y), label, fill=(255, 255, 255), font=font)
+    draw.text((max(width - 2 - hi_w, lo_w + _GAP), y), hi, fill=(255, 255, 255), font=font)
+    if one_line:
+        x = min(max((width - label_w) / 2.0, lo_w + _GAP + 1), width - hi_w - _GAP - 1 - label_w)
+    else:
+        y += BAR_LINE
+        size = 11
+        while label_w > width - 2 and size > 7:   # the built-in font stays legible down to 7 px
+            size -= 1
+            font = ImageFont.load_default(size=size)
+            label_w = draw.textlength(label, font=font)
+        x = max((width - label_w) / 2.0, 1.0)
+    draw.text((x, y), label, fill=(255, 255, 255), font=font)
     return np.asarray(image)
 
 
