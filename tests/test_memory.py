@@ -86,10 +86,10 @@ def test_emitter_rate_named_when_it_brings_the_water():
     scene = validate_scene({
         "name": "e", "time": {"frames": 100, "fps": 1, "dt": 0.5},
         "domain": {"upper": [1, 1, 1], "resolution": 64},
-        "emitters": [{"shape": "sphere", "center": [0.5, 0.5, 0.5], "radius": 0.1, "rate": 1e6}],
-        "foam": {"enabled": False}, "denoiser": {"kind": "none"}})
+        "emitters": [{"shape": "sphere", "center": [0.5, 0.5, 0.5], "radius": 0.1, "rate": 0.009}],
+        "foam": {"enabled": False}, "denoiser": {"kind": "none"}})   # 0.9 m^3: ~1.9M particles, ~0.33 GB
     with pytest.raises(DeviceError) as info:
-        check_memory_fit(scene, "cpu", free=2**30)
+        check_memory_fit(scene, "cpu", free=2**27)
     assert info.value.key_path == "emitters[0].rate"
 
 

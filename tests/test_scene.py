@@ -204,6 +204,14 @@ def test_objects_outside_domain(tmp_path, override, key):
     assert err.key_path == key and "outside the domain" in err.reason, str(err)
 
 
+def test_emitters_cannot_pour_more_water_than_the_domain_holds(tmp_path):
+    """A rate typed as litres instead of m^3/s (1000 into a 1 m^3 box) is refused at load, naming
+    the emitter's rate, instead of piling millions of particles a frame into the closed domain."""
+    err = error_of(write(tmp_path, MINIMAL), ["emitters[0].rate=1000"])
+    assert err.key_path == "emitters[0].rate" and "m^3" in err.reason and "holds" in err.reason, str(err)
+    load_scene(write(tmp_path, MINIMAL), ["emitters[0].rate=0.01"])   # a real rate still loads
+
+
 def test_rotated_box_bounding_box(tmp_path):
     # A 0.9 m square plate fits upright in the 1 m cube; turned 45 degrees about z its diagonal does not.
     box = "{shape: box, size: [0.9, 0.9, 0.1], motion: {type: keyframes, keyframes: [%s]}}"

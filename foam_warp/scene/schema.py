@@ -259,6 +259,13 @@ class Scene(StrictModel):
                 c = np.array(center)
                 if outside(c, c):
                     raise InvalidAt(("emitters", i, *key), f"the emitter's centre {_vec(c)} lies outside {where}")
+        emitted = [e.emitted_volume(self.duration()) for e in self.emitters]
+        room = float(np.prod(hi - lo))
+        if sum(emitted) > room:   # the domain is closed: more water than it holds piles up without bound
+            i = int(np.argmax(emitted))
+            raise InvalidAt(("emitters", i, "rate"), f"the emitters add {sum(emitted):.4g} m^3 of water in the run's "
+                                                     f"{self.duration():.4g} s, more than {where} holds "
+                                                     f"({room:.4g} m^3; rate is in m^3/s)")
         radius = self.screen.particle_radius
         dx = self.grid().dx
         if radius is not None and radius > MAX_SPLAT_RADIUS_CELLS * dx:
