@@ -94,9 +94,9 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args) -> int:
     overrides = list(args.overrides)
     if args.frames is not None:
-        overrides.append(f"time.frames={args.frames}")
+        overrides.append((f"time.frames={args.frames}", "--frames"))
     if args.out is not None:
-        overrides.append(f"output.dir={json.dumps(args.out)}")
+        overrides.append((f"output.dir={json.dumps(args.out)}", "--out"))
     scene = load_scene(args.scene, overrides)
 
     import warp as wp

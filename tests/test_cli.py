@@ -44,7 +44,9 @@ def test_invalid_scene_names_file_and_key(tmp_path):
 def test_bad_override_and_option(tmp_path):
     (tmp_path / "tiny.yaml").write_text(TINY)
     assert_user_error(cli("tiny.yaml", "--set", "time.dtt=1", cwd=tmp_path), "time.dtt", "unknown key")
-    assert_user_error(cli("tiny.yaml", "--frames", "0", cwd=tmp_path), "time.frames")
+    frames = cli("tiny.yaml", "--frames", "0", cwd=tmp_path)
+    assert_user_error(frames, "time.frames", "(set by --frames)")
+    assert "--set" not in frames.stderr
     assert_user_error(cli("tiny.yaml", "--device", "tpu", cwd=tmp_path), "unknown device")
 
 

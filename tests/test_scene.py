@@ -349,6 +349,11 @@ def test_override_value_error_is_marked(tmp_path):
     assert err.key_path == "time.dt" and "(set by --set)" in err.reason
 
 
+def test_override_by_another_option_names_it(tmp_path):
+    err = error_of(write(tmp_path, MINIMAL), [("time.frames=0", "--frames")])
+    assert err.key_path == "time.frames" and err.reason.endswith("(set by --frames)"), err.reason
+
+
 def test_shipped_scenes_load():
     from pathlib import Path
 

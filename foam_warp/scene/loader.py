@@ -21,13 +21,15 @@ from .yaml_reader import MAX_SCENE_BYTES, parse_yaml
 SUPPORTED_VERSIONS = (1,)
 
 
-def load_scene(path, overrides: typing.Iterable[str] = ()) -> Scene:
+def load_scene(path, overrides: typing.Iterable[str | tuple[str, str]] = ()) -> Scene:
     """Reads, overrides and validates a scene file.
 
     ``overrides`` are ``KEY=VALUE`` strings as given to ``--set``: KEY is a key path such as
     ``time.dt``, ``solids.0.center`` or ``solids[0].center`` and VALUE is YAML read by the
-    same loader (``1e-4``, ``[0, 1, 0]``, ``false``). Relative mesh paths are resolved
-    against the scene file's folder. Any problem raises :class:`SceneError`."""
+    same loader (``1e-4``, ``[0, 1, 0]``, ``false``). An entry ``(KEY=VALUE, OPTION)`` is an
+    override made by another command-line option (``("time.frames=0", "--frames")``), which
+    the messages then name instead of ``--set``. Relative mesh paths are resolved against the
+    scene file's folder. Any problem raises :class:`SceneError`."""
     file = str(path)
     p = Path(path)
     try:
@@ -50,14 +52,18 @@ def load_scene(path, overrides: typing.Iterable[str] = ()) -> Scene:
     if not isinstance(data, dict):
         got = "an empty file" if data is None else f"a {_yaml_kind(data)}"
         raise SceneError(file, None, f"the top level must be a mapping of keys (got {got})")
-    overridden = [apply_override(data, item, file) for item in overrides]
+    overridden = {}
+    for entry in overrides:
+        item, option = (entry, "--set") if isinstance(entry, str) else entry
+        overridden[apply_override(data, item, file)] = option
     return validate_scene(data, file=file, base_dir=p.parent, overridden=overridden)
 
 
-def validate_scene(data: dict, file="<scene>", base_dir=None, overridden: typing.Sequence[str] = ()) -> Scene:
+def validate_scene(data: dict, file="<scene>", base_dir=None, overridden: typing.Mapping[str, str] = {}) -> Scene:
     """Validates a scene given as a dict (parsed YAML); problems raise :class:`SceneError`.
 
-    ``overridden`` lists key paths set by ``--set``, which the messages then point out."""
+    ``overridden`` maps the key paths set on the command line to the option that set them
+    (``--set``, ``--frames``, ``--out``), which the messages then point out."""
     version = data.get("version", 1)
     if version not in SUPPORTED_VERSIONS or isinstance(version, bool):
         supported = ", ".join(str(v) for v in SUPPORTED_VERSIONS)
@@ -68,8 +74,10 @@ def validate_scene(data: dict, file="<scene>", base_dir=None, overridden: typing
         problems = []
         for err in e.errors(include_url=False):
             key_path, reason = _describe(err)
-            if any(key_path == k or key_path.startswith((k + ".", k + "[")) for k in overridden):
-                reason += " (set by --set)"
+            option = next((o for k, o in overridden.items()
+                           if key_path == k or key_path.startswith((k + ".", k + "["))), None)
+            if option is not None:
+                reason += f" (set by {option})"
             problems.append((key_path or None, reason))
         raise SceneError(file, problems[0][0], problems[0][1], more=problems[1:]) from None
 
