@@ -153,10 +153,11 @@ def test_terminated_run_ends_at_its_last_frame(tmp_path, sig, code, word):
 def test_resume_needs_an_earlier_run_with_a_checkpoint(tmp_path):
     (tmp_path / "tank.yaml").write_text(TANK)
     r = cli("tank.yaml", "--device", "cpu", "--out", "empty", "--resume", cwd=tmp_path)
-    assert r.returncode == 2 and "holds no earlier foam_warp run" in r.stderr
+    assert r.returncode == 2 and "holds no earlier foam_warp run" in r.stderr and "without --resume" in r.stderr
     assert cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path).returncode == 0
     r = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", cwd=tmp_path)
     assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+    assert "run again with --overwrite to start over" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     both = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", "--overwrite", cwd=tmp_path)
     assert both.returncode == 2 and "exclude each other" in both.stderr
     every = ["--set", "output.checkpoint_every=4"]

@@ -58,7 +58,8 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
     if resume:
         doc = earlier_run(out_dir)
         if doc is None:
-            raise UserError(f"output.dir: --resume: {out_dir} holds no earlier foam_warp run ({RUN_JSON})")
+            raise UserError(f"output.dir: --resume: {out_dir} holds no earlier foam_warp run ({RUN_JSON}); "
+                            "run without --resume to start one there")
         changed = scene_changes(doc.get("scene", {}), to_jsonable(scene.resolved_dict()))
         if changed:
             raise UserError(f"output.dir: --resume: the scene differs from the run in {out_dir}: "
@@ -66,7 +67,8 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
         checkpoints = list_checkpoints(out_dir)
         if not checkpoints:
             raise UserError(f"output.dir: --resume: no checkpoint in {out_dir / 'checkpoints'} "
-                            "(output.checkpoint_every was 0, or no checkpoint was reached)")
+                            "(output.checkpoint_every was 0, or no checkpoint was reached); run again with "
+                            "--overwrite to start over")
         frame = max(checkpoints)
         recorded = {int(r["frame"]) for r in read_records(out_dir / RECORDS)}
         layers = "frames/{frame:04d}.usdc" in doc.get("outputs", {}).get("per_frame", [])
