@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .device import check_memory_fit, resolve_device
 from .preflight import announce, preflight
-from .scene.errors import UserError
+from .scene.errors import SceneError, UserError
 from .scene.loader import load_scene
 
 EXIT_WRITE_FAILED = 1
@@ -98,6 +98,9 @@ def _run(args) -> int:
     if args.out is not None:
         overrides.append((f"output.dir={json.dumps(args.out)}", "--out"))
     scene = load_scene(args.scene, overrides)
+    if args.water_from is not None and not scene.foam.enabled:
+        raise SceneError(args.scene, "foam.enabled", "is false, but --water-from re-runs only the foam; "
+                                                     "set foam.enabled: true (or run without --water-from)")
 
     import warp as wp
 

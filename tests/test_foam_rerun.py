@@ -92,6 +92,7 @@ def test_rerun_with_a_changed_foam_key_differs(cached, tmp_path):
     (["time.dt=0.01"], "different scene: time.dt ("),
     (["foam.every_step=true"], "foam.every_step"),
     (["time.frames=5"], "lacks frame 4 (it ends at frame 3: pass --frames 3 or fewer)"),
+    (["foam.enabled=false"], "two_boxes.yaml: foam.enabled: is false, but --water-from re-runs only the foam"),
 ])
 def test_refusals(cached, tmp_path, capsys, change, fragment):
     args = [str(SCENE), "--device", "cpu", "--out", str(tmp_path / "x"), "--water-from", str(cached)]
