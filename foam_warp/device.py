@@ -1,11 +1,14 @@
 """Choosing the Warp device and refusing scenes that cannot fit in its memory.
 
 ``check_memory_fit`` runs before anything is allocated, so an oversized grid, particle
-count, foam capacity or map is a clear error naming the scene key to change, never an
-out-of-memory crash. The bytes per cell, particle and map node below are what the solver,
-``FoamWater`` (the foam's view of the water), ``ScreenMaps``, ``FoamSystem`` (``FoamState``
-twice, ``TriangleState``) and the network denoiser really allocate; ``tests/test_memory.py`` measures the allocations of a built
-``Simulation`` against them.
+count, foam capacity, map or output buffer is a clear error naming the scene key to change,
+never an out-of-memory crash. The bytes per cell, particle and map node below are what the
+solver, ``FoamWater`` (the foam's view of the water), ``ScreenMaps``, ``FoamSystem``
+(``FoamState`` twice, ``TriangleState``) and the network denoiser really allocate, and what the
+frame loop's outputs allocate on the host (``io.frame_output``: the writer's snapshots, the
+layer workers' shared memory; ``checkpoint``: the host copy of the state);
+``tests/test_memory.py`` measures the allocations of a built ``Simulation`` and its
+``FrameOutputs`` against them.
 """
 from __future__ import annotations
 
@@ -43,6 +46,27 @@ emitted count, offset: 288 bytes) and the per-cell count and offset (8)."""
 NETWORK_BYTES_PER_NODE = 2048
 """The network denoiser's peak working memory: measured 1.8-2.0 KB a node for the compact
 preset in float32 on the CPU (512x384 and 1024x768 maps); bfloat16 on CUDA needs less."""
+SNAPSHOT_WATER_BYTES_PER_PARTICLE = 44
+"""With ``output.usd``: the writer's host snapshot of a frame's water (positions, velocities and
+accelerations, 12 bytes each, ids 8) at capacity; ``writer.QUEUE_DEPTH`` (2) snapshots."""
+SNAPSHOT_FOAM_BYTES_PER_PARTICLE = 44
+"""With ``output.usd`` and foam: the snapshot's foam (positions, velocities 12 each, ids 8, kinds,
+ages, lifetimes 4 each) at ``foam.max_particles``; also the bytes of both in a layer worker's
+shared-memory block (CUDA, ``frame_output.LAYER_WORKERS`` blocks)."""
+SNAPSHOT_MAP_BYTES_PER_NODE = 28
+"""With ``output.maps``: the snapshot's seven float32 map channels."""
+PREVIEW_BYTES_PER_PIXEL = 3
+"""With ``output.preview``: the snapshot's RGB image, (nx * spacing) x (ny * spacing) pixels."""
+CHECKPOINT_BYTES_PER_PARTICLE = 68
+"""With ``output.checkpoint_every``: the checkpoint's one host copy of the state, per water
+particle at capacity (x, v 12 each, affine 36, id 8); foam at ``FOAM_STATE_BYTES_PER_PARTICLE``,
+maps at ``SNAPSHOT_MAP_BYTES_PER_NODE`` and the foam triangles at ``TRIANGLE_BYTES_PER_NODE``."""
+CHECKPOINT_BYTES_PER_CELL = 23
+"""The checkpoint's grid part: face velocities and cell types (about 16 bytes a cell), the
+pressure and the multigrid levels' cell types (about 6), CG's statistics (12 KB); measured
+22.9-24.2 bytes a cell from 32x16x16 to 48x24x24."""
+FOAM_STATE_BYTES_PER_PARTICLE = 44
+"""One ``FoamState`` (foam_x, _v 12 each, _id 8, _age, _lifetime, _kind 4 each)."""
 MAX_PARTICLES = 2**31 - 1
 """Most water (and foam) particles: counts and indices are int32 on the device."""
 MAX_ESTIMATE = 2**70
@@ -96,30 +120,72 @@ def _count(x: float) -> int:
 
 @dataclass(frozen=True)
 class MemoryEstimate:
-    """Bytes a scene needs on its device, by part: ``screen`` is the maps, their filters, the
-    foam triangles and the network denoiser's working memory, all sized by ``screen.resolution``."""
+    """Bytes a scene needs, by part: ``grid``, ``water``, ``foam`` and ``screen`` (the maps,
+    their filters, the foam triangles and the network denoiser's working memory, all sized by
+    ``screen.resolution``) on its device; ``host`` the frame loop's host buffers, by the output
+    key that allocates them (the writer's two frame snapshots, the checkpoint's copy of the
+    state and on CUDA the layer workers' shared memory). On the CPU both come out of the same
+    memory; on CUDA the host buffers are pinned host memory."""
 
     grid: int
     water: int
     foam: int
     screen: int
+    host: dict[str, int]
+
+    @property
+    def device_total(self) -> int:
+        return self.grid + self.water + self.foam + self.screen
+
+    @property
+    def host_total(self) -> int:
+        return sum(self.host.values())
 
     @property
     def total(self) -> int:
-        return self.grid + self.water + self.foam + self.screen
+        return self.device_total + self.host_total
 
 
-def estimate_memory(scene: Scene) -> MemoryEstimate:
-    """Estimated device bytes of the grid, the water particles, the foam capacity and the maps."""
+def estimate_memory(scene: Scene, device: str = "cpu", write_outputs: bool = True) -> MemoryEstimate:
+    """Estimated bytes of the grid, the water particles, the foam capacity and the maps on
+    ``device``, and of the host buffers of the outputs the scene writes (none without
+    ``write_outputs``)."""
     foam_on = scene.foam.enabled
     nx, ny = scene.screen.resolution
     per_node = MAP_BYTES_PER_NODE + (NETWORK_BYTES_PER_NODE if scene.denoiser.kind == "network" else 0)
-    screen = nx * ny * per_node + (nx - 1) * (ny - 1) * (TRIANGLE_BYTES_PER_NODE if foam_on else 0)
+    triangles = (nx - 1) * (ny - 1) * (TRIANGLE_BYTES_PER_NODE if foam_on else 0)
+    screen = nx * ny * per_node + triangles
     grid_bytes = GRID_BYTES_PER_CELL - (0 if foam_on else FOAM_FIELD_BYTES_PER_CELL)
+    particles = estimate_particles(scene)
+    foam_slots = scene.foam.max_particles if foam_on else 0
     return MemoryEstimate(grid=scene.grid().cell_count * grid_bytes,
-                          water=estimate_particles(scene) * WATER_BYTES_PER_PARTICLE,
-                          foam=scene.foam.max_particles * FOAM_BYTES_PER_PARTICLE if foam_on else 0,
-                          screen=screen)
+                          water=particles * WATER_BYTES_PER_PARTICLE,
+                          foam=foam_slots * FOAM_BYTES_PER_PARTICLE,
+                          screen=screen,
+                          host=_host_buffers(scene, device, particles, foam_slots, triangles) if write_outputs else {})
+
+
+def _host_buffers(scene: Scene, device: str, particles: int, foam_slots: int, triangles: int) -> dict[str, int]:
+    """Host bytes of the frame loop's outputs, by the key that turns each on (see MemoryEstimate)."""
+    from .io.frame_output import layer_workers
+    from .io.writer import QUEUE_DEPTH
+
+    out, nx, ny = scene.output, *scene.screen.resolution
+    particle_arrays = particles * SNAPSHOT_WATER_BYTES_PER_PARTICLE + foam_slots * SNAPSHOT_FOAM_BYTES_PER_PARTICLE
+    host = {}
+    if out.usd:   # the snapshots, and on CUDA one shared-memory block per layer worker
+        host["output.usd"] = (QUEUE_DEPTH + layer_workers(device)) * particle_arrays
+    if out.maps:
+        host["output.maps"] = QUEUE_DEPTH * nx * ny * SNAPSHOT_MAP_BYTES_PER_NODE
+    if out.preview:
+        spacing = scene.screen.spacing
+        host["output.preview"] = QUEUE_DEPTH * round(nx * spacing) * round(ny * spacing) * PREVIEW_BYTES_PER_PIXEL
+    if 0 < out.checkpoint_every <= scene.time.frames:   # allocated at the first checkpoint
+        host["output.checkpoint_every"] = (particles * CHECKPOINT_BYTES_PER_PARTICLE
+                                           + scene.grid().cell_count * CHECKPOINT_BYTES_PER_CELL
+                                           + foam_slots * FOAM_STATE_BYTES_PER_PARTICLE
+                                           + nx * ny * SNAPSHOT_MAP_BYTES_PER_NODE + triangles)
+    return host
 
 
 def available_memory(device: str) -> int | None:
@@ -142,35 +208,58 @@ def available_memory(device: str) -> int | None:
         return None
 
 
-def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_file=None) -> MemoryEstimate:
+def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_file=None, host_free: int | None = None,
+                     write_outputs: bool = True) -> MemoryEstimate:
     """Raises :class:`DeviceError` when the scene's estimated memory exceeds what ``device``
     has free (``free`` bytes, default :func:`available_memory`); returns the estimate.
     ``scene_file`` (optional) goes into the message.
 
-    The error names the key of the largest part: ``domain.resolution`` for the grid,
-    ``fluid.particles_per_cell`` for the water (or ``emitters[i].rate`` when one emitter brings
-    most of it), ``foam.max_particles`` for the foam and ``screen.resolution`` for the maps."""
-    need = estimate_memory(scene)
+    On the CPU the host buffers of the outputs (``write_outputs``) count against the same free
+    memory; on CUDA they are checked against the host's (``host_free``, default
+    ``available_memory("cpu")``). The error names the key of the largest part:
+    ``domain.resolution`` for the grid, ``fluid.particles_per_cell`` for the water (or
+    ``emitters[i].rate`` when one emitter brings most of it), ``foam.max_particles`` for the
+    foam, ``screen.resolution`` for the maps and the output key of a host buffer
+    (``output.usd``, ``output.maps``, ``output.preview``, ``output.checkpoint_every``)."""
+    need = estimate_memory(scene, device, write_outputs)
     sources = _particles_by_source(scene)
     water_key = max(sources, key=sources.get)
     if water_key == "fluid.blocks" or sources[water_key] * 2 < sum(sources.values()):
         water_key = "fluid.particles_per_cell"
     water = estimate_particles(scene)
+    on_cuda = device.startswith("cuda")
     free = available_memory(device) if free is None else free
-    if free is None or need.total <= free:
+    if on_cuda and need.host:
+        host_free = available_memory("cpu") if host_free is None else host_free
+        if host_free is not None and need.host_total > host_free:
+            part, key = max((b, k) for k, b in need.host.items())
+            raise DeviceError(
+                f"the scene's outputs need about {_gib(need.host_total)} of pinned host memory but only "
+                f"{_gib(host_free)} is free ({_host_parts(need)}); lower or turn off {key} ({_gib(part)} of it)",
+                key_path=key, file=scene_file)
+    counted = need.device_total if on_cuda else need.total
+    if free is None or counted <= free:
         if water > MAX_PARTICLES:
             raise DeviceError(f"the scene would hold {_num(water)} water particles, more than the {MAX_PARTICLES:,} "
                               "a run can index (32-bit counts)", key_path=water_key, file=scene_file)
         return need
-    part, key = max([(need.grid, "domain.resolution"), (need.water, water_key),
-                     (need.foam, "foam.max_particles"), (need.screen, "screen.resolution")])
+    parts = [(need.grid, "domain.resolution"), (need.water, water_key),
+             (need.foam, "foam.max_particles"), (need.screen, "screen.resolution")]
+    if not on_cuda:
+        parts += [(b, k) for k, b in need.host.items()]
+    part, key = max(parts)
     nx, ny, nz = scene.grid().shape
     sx, sy = scene.screen.resolution
+    host = f"; host buffers of the outputs ({_host_parts(need)})" if need.host and not on_cuda else ""
     raise DeviceError(
-        f"the scene needs about {_gib(need.total)} on {device} but only {_gib(free)} is free "
+        f"the scene needs about {_gib(counted)} on {device} but only {_gib(free)} is free "
         f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(water)} water particles: "
         f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}; "
-        f"{sx}x{sy} maps: {_gib(need.screen)}); lower {key} ({_gib(part)} of it)", key_path=key, file=scene_file)
+        f"{sx}x{sy} maps: {_gib(need.screen)}{host}); lower {key} ({_gib(part)} of it)", key_path=key, file=scene_file)
+
+
+def _host_parts(need: MemoryEstimate) -> str:
+    return ", ".join(f"{k}: {_gib(b)}" for k, b in need.host.items())
 
 
 def _gib(n: int) -> str:

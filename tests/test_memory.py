@@ -100,3 +100,70 @@ def test_particle_count_fits_32_bit_indices():
     with pytest.raises(DeviceError) as info:
         check_memory_fit(scene, "cpu", free=2**80)
     assert info.value.key_path == "fluid.particles_per_cell" and "32-bit" in str(info.value)
+
+
+def _snapshot_bytes(snapshots, prefixes) -> int:
+    """Bytes of the host buffers in every slot of a ``HostSnapshots`` whose names start with ``prefixes``."""
+    return sum(b.capacity for slot in list(snapshots._free.queue) for name, b in slot.buffers.items()
+               if name.startswith(prefixes))
+
+
+@pytest.mark.parametrize("foam_on", [True, False])
+def test_host_buffers_of_the_outputs_match_the_real_allocations(tmp_path, foam_on):
+    """The writer's two frame snapshots (USD particles, maps, preview) and the checkpoint's host
+    copy of the state, as a run with every output on allocates them on the CPU."""
+    from foam_warp.io.frame_output import FrameOutputs
+    from foam_warp.simulation import Simulation
+
+    scene = _scene()
+    scene.foam.enabled = foam_on
+    scene.output.dir = str(tmp_path / "run")
+    scene.output.usd = scene.output.maps = scene.output.preview = True
+    scene.output.checkpoint_every = 1
+    sim = Simulation(scene, device="cpu")
+    outputs = FrameOutputs(sim)
+    try:
+        outputs.submit_checkpoint()
+    finally:
+        outputs.close()
+    est = estimate_memory(scene, "cpu").host
+    assert set(est) == {"output.usd", "output.maps", "output.preview", "output.checkpoint_every"}
+    assert _snapshot_bytes(outputs.snapshots, ("water.", "foam.")) == pytest.approx(est["output.usd"], rel=0.02)
+    assert _snapshot_bytes(outputs.snapshots, ("map_",)) == est["output.maps"]
+    assert _snapshot_bytes(outputs.snapshots, ("preview",)) == est["output.preview"]
+    assert _snapshot_bytes(outputs._ckpt_snapshots, ("",)) == pytest.approx(est["output.checkpoint_every"], rel=0.03)
+
+
+def test_host_buffers_follow_the_output_settings():
+    scene = _scene()
+    assert estimate_memory(scene, "cpu", write_outputs=False).host == {}
+    scene.output.checkpoint_every = 0
+    assert estimate_memory(scene, "cpu").host == {}                     # output.usd off, no maps, no preview
+    scene.output.checkpoint_every = scene.time.frames + 1              # never reached
+    assert estimate_memory(scene, "cpu").host == {}
+    scene.output.usd = True
+    cpu, cuda = estimate_memory(scene, "cpu").host["output.usd"], estimate_memory(scene, "cuda:0").host["output.usd"]
+    assert cuda == 3 * cpu        # two pinned snapshots + four layer workers' shared-memory blocks
+
+
+def test_host_buffers_count_on_the_cpu_and_against_host_memory_on_cuda():
+    scene = _scene(foam=2_000_000)
+    scene.output.usd, scene.output.checkpoint_every = True, 1
+    est = estimate_memory(scene, "cpu")
+    with pytest.raises(DeviceError) as info:     # the device part fits, the outputs' host buffers do not
+        check_memory_fit(scene, "cpu", free=est.device_total + est.host_total // 2)
+    assert "host buffers of the outputs (output.usd: " in str(info.value)
+    scene.output.checkpoint_every, scene.output.preview, scene.screen.spacing = 0, True, 40.0   # a huge preview image
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(scene, "cpu", free=estimate_memory(scene, "cpu").device_total + 2**20)
+    assert info.value.key_path == "output.preview"
+    scene.output.preview, scene.screen.spacing, scene.output.checkpoint_every = False, 1.0, 1
+    cuda = estimate_memory(scene, "cuda:0")
+    check_memory_fit(scene, "cuda:0", free=cuda.device_total, host_free=cuda.host_total)
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(scene, "cuda:0", free=2**40, host_free=cuda.host_total - 1)
+    assert info.value.key_path == "output.usd" and "pinned host memory" in str(info.value)
+    scene.output.usd = False
+    with pytest.raises(DeviceError) as info:
+        check_memory_fit(scene, "cuda:0", free=2**40, host_free=1000)
+    assert info.value.key_path == "output.checkpoint_every"

@@ -56,7 +56,8 @@ def water_arrays(sim) -> dict:
 
 
 def layer_workers(device) -> int:
-    """Worker processes for the USD frame layers of a run on ``device``: the environment variable
+    """Worker processes for the USD frame layers of a run on ``device`` (a Warp device or its
+    name, ``cpu`` / ``cuda:N``): the environment variable
     ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else ``LAYER_WORKERS``
     on a GPU and none on the CPU."""
     import os
@@ -69,7 +70,8 @@ def layer_workers(device) -> int:
             from ..scene.errors import UserError
 
             raise UserError(f"FOAM_WARP_LAYER_WORKERS: expected a whole number, got {value!r}") from None
-    return LAYER_WORKERS if device.is_cuda else 0
+    is_cuda = device.startswith("cuda") if isinstance(device, str) else device.is_cuda
+    return LAYER_WORKERS if is_cuda else 0
 
 
 def per_frame_files(output, name: str, checkpoints: bool) -> list[str]:
