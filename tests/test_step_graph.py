@@ -179,3 +179,28 @@ def test_captured_frame_with_foam_equals_eager(device):
     assert [r["substeps"] for r in ra] == [r["substeps"] for r in rb]
     np.testing.assert_allclose(xa, xb, atol=1e-4)
     assert fa > 0 and abs(fa - fb) <= 0.05 * fb
+
+
+def test_a_failed_capture_falls_back_to_eager_launches(monkeypatch, capsys):
+    """A capture the driver refuses warns once and runs the work eagerly from then on."""
+    from foam_warp.sim import graph as graph_module
+
+    class RefusedCapture:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def __enter__(self):
+            raise RuntimeError("conditional nodes not supported")
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(graph_module.wp, "ScopedCapture", RefusedCapture)
+    cache = graph_module.GraphCache("cpu")
+    cache.supported = cache.enabled = True  # pretend: the CPU never captures
+    calls = []
+    for _ in range(3):
+        cache.run(("step", 0.01), lambda: calls.append(1))
+    assert len(calls) == 3 and not cache.enabled and len(cache) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning: CUDA graph capture of step failed") == 1 and "running without graphs" in err

@@ -7,9 +7,13 @@ conditional graph nodes (CUDA 12.4+, needed by the step's substep loop and the p
 convergence loop) the first call of a key runs ``fn`` eagerly, which loads every module it
 launches (a capture must not load modules), the second captures it and launches the graph, and
 every later call only launches it. Elsewhere (the CPU, or ``enabled=False``) it calls ``fn``.
+A capture that fails (a driver without nested conditional nodes, say) costs one warning on stderr
+and turns the graphs off: ``fn`` runs eagerly from then on, with the same results (a capture
+records the work without running it, so nothing ran twice).
 """
 from __future__ import annotations
 
+import sys
 from typing import Callable, Hashable
 
 import warp as wp
@@ -37,8 +41,15 @@ class GraphCache:
                 fn()
                 self._warm.add(key)
                 return
-            with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+            try:
+                with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+                    fn()
+            except Exception as e:  # the work was recorded, not run: run it eagerly, now and later
+                print(f"warning: CUDA graph capture of {key[0] if isinstance(key, tuple) else key} failed "
+                      f"({type(e).__name__}: {e}); running without graphs", file=sys.stderr)
+                self.enabled = False
                 fn()
+                return
             graph = self._graphs[key] = capture.graph
         wp.capture_launch(graph)
 
