@@ -6,8 +6,9 @@ physical ramps, kernels/marching_squares.py), marching squares over C* > 0, 3D t
 (kernels/foam_emit.py gives the formula). ``advance`` moves the foam with the water's grid velocity as spray, surface foam or
 bubbles, pushes it out of solids, ages, expires and compacts it (kernels/foam_advect.py). Both
 run on the device with no host readback and, on CUDA, fixed launch sizes (the capacities), so
-they can be captured in a graph; ``frame_stats`` and ``host_arrays`` are the once-per-frame
-readbacks. On the CPU, where a launch is a serial loop over every slot and reading a device
+they can be captured in a graph; ``frame_stats`` is the once-per-frame readback (the writer
+snapshots the foam itself, foam_warp/io/frame_output.py; ``host_arrays`` is a synchronous copy for
+scripts and tests). On the CPU, where a launch is a serial loop over every slot and reading a device
 counter costs nothing, the kernels launch over the live particles and triangles instead
 (``_launch_size``), which gives the same results.
 """
@@ -199,7 +200,8 @@ class FoamSystem:
         return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, values)}
 
     def host_arrays(self) -> dict:
-        """Live foam as NumPy arrays for the USD writer. Synchronisation point (readback).
+        """Live foam as NumPy arrays, for scripts and tests (the frame loop's writer takes its own
+        snapshots). Synchronisation point (readback).
 
         positions, velocities: (N, 3) float32, m and m/s; ids: (N,) int64; kinds: (N,) int32
         (0 spray, 1 surface foam, 2 bubble, the prototype index); scales: (N,) float32,
