@@ -9,7 +9,7 @@ uncompressed zip of arrays, written atomically, NNNN = the last frame it include
   the device clocks, the emitters' carry and counters (their random streams are counter-based:
   hash of the seed and the emission step counter), the pressure solver's arrays, the screen maps,
   and all of the foam system's public state (particles, counters; arrays the foam stage adds
-  later are picked up as they are). Private (``_``-prefixed) attributes are scratch and not saved;
+  later are picked up as they are), and a temporal denoiser's previous-frame maps. Private (``_``-prefixed) attributes are scratch and not saved;
   so is ``FoamWater`` (the foam's view of the water, foam_warp/foam/water.py): its accelerations,
   rebuilt fields, speed changes and clocks are all rewritten from the water and the step index
   before they are read in a frame, so none carries over from the frame before;
@@ -61,7 +61,8 @@ def components(sim) -> dict[str, object]:
     """The stateful components of a ``Simulation``, by checkpoint prefix."""
     s = sim.solver
     return {"water": s.water, "fields": s.fields, "clock": _Clock(s), "emitters": s.emitters,
-            "pressure": s.pressure, "maps": sim.screen.maps, "foam": sim.foam}
+            "pressure": s.pressure, "maps": sim.screen.maps, "foam": sim.foam,
+            "denoiser": getattr(sim.denoiser, "temporal", None)}
 
 
 class _Clock:

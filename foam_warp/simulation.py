@@ -100,7 +100,7 @@ class Simulation:
         if config.kind == "network":
             from .denoise.infer import MapDenoiser
 
-            return MapDenoiser(config.checkpoint, str(self.device))
+            return MapDenoiser(config.checkpoint, str(self.device), shape=self.screen.maps.accel.shape)
         return None
 
     # Algorithm 1, steps 5-11: screen maps, denoising, curvature, foam emission.
@@ -113,7 +113,7 @@ class Simulation:
             self.screen.project(water.particle_x, self.foam_water.dv, water.particle_count)
         with self.clock("denoise"):
             if self.denoiser is not None:
-                self.denoiser(self.screen.maps)
+                self.denoiser(self.screen.maps, self.camera)
             else:
                 self.screen.filter(self.scene.denoiser.kind)
         with self.clock("curvature"):

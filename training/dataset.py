@@ -215,12 +215,14 @@ class MapStore:
         return self._zstats[s][f]
 
 
-def split_frames(store: MapStore, mode: str = "auto", val_fraction: float = 0.1) -> tuple[list[int], list[int]]:
+def split_frames(store: MapStore, mode: str = "auto", val_fraction: float = 0.1,
+                 window: int = 1) -> tuple[list[int], list[int]]:
     """Deterministic train / validation frame ids.
 
     ``shard``: whole shards (scene runs) are held out, evenly spaced over the sorted shard list;
-    ``frame``: the last ``val_fraction`` of every shard's frames (a contiguous block, so the
-    validation frames are not neighbours of training frames except at one boundary);
+    ``frame``: the last ``val_fraction`` of every shard's frames, at least ``window`` of them (a
+    contiguous block, so the validation frames are not neighbours of training frames except at
+    one boundary);
     ``auto``: ``shard`` with 4 or more shards, else ``frame``.
     """
     n = len(store.shards)
@@ -237,7 +239,7 @@ def split_frames(store: MapStore, mode: str = "auto", val_fraction: float = 0.1)
         val = {k for k, (s, _) in enumerate(store.frames) if s in val_shards}
     elif mode == "frame":
         for s, info in enumerate(store.shards):
-            n_val = min(info.frames - 1, max(1, int(np.ceil(info.frames * val_fraction)))) if info.frames > 1 else 0
+            n_val = min(info.frames - 1, max(window, int(np.ceil(info.frames * val_fraction)))) if info.frames > 1 else 0
             val |= {k for k, (ss, f) in enumerate(store.frames) if ss == s and f >= info.frames - n_val}
     else:
         raise ValueError(f"split mode must be auto, shard or frame; got {mode!r}")
@@ -287,15 +289,26 @@ class PatchDataset:
     rejected and redrawn (up to ``tries`` times, then the best crop seen is kept). Maps smaller
     than the patch are padded as uncovered. Items: {"maps": (5, p, p) float32 (raw_D, raw_Z, M,
     tgt_D, tgt_Z), "z_stats": (2,) the frame's covered-depth mean and std}.
+
+    ``window`` > 1 (temporal training): an item is the same crop of ``window`` consecutive
+    frames of one run, all among ``frame_ids``, oldest first: "maps" (window, 5, p, p) and
+    "z_stats" (window, 2); the coverage test applies to the newest frame.
     """
 
     def __init__(self, store: MapStore, frame_ids: list[int], patch: int = 128, length: int = 1024,
-                 min_coverage: float = 0.1, seed: int = 0, tries: int = 16):
-        if not frame_ids:
-            raise ValueError("no frames")
-        self.store, self.frame_ids = store, list(frame_ids)
+                 min_coverage: float = 0.1, seed: int = 0, tries: int = 16, window: int = 1):
+        if window < 1:
+            raise ValueError("window must be >= 1")
+        ids = set(frame_ids)
+        # a frame id k ends a window when the window - 1 ids before it are frames of its run
+        ends = [k for k in frame_ids
+                if all(k - j in ids and store.frames[k - j][0] == store.frames[k][0] for j in range(1, window))]
+        if not ends:
+            raise DatasetError(store.data_dir, f"no run has {window} consecutive frames in this split"
+                               if window > 1 else "no frames in this split")
+        self.store, self.frame_ids = store, ends
         self.patch, self.length, self.min_coverage = patch, length, min_coverage
-        self.seed, self.tries, self.epoch = seed, tries, 0
+        self.seed, self.tries, self.epoch, self.window = seed, tries, 0, window
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -329,5 +342,9 @@ class PatchDataset:
             if cov >= self.min_coverage:
                 break
         k, y, x = best
-        crop = self._crop(self.store.maps(k), y, x)
-        return {"maps": torch.from_numpy(crop), "z_stats": torch.from_numpy(self.store.z_stats(k).astype(np.float32))}
+        ks = range(k - self.window + 1, k + 1)
+        crops = np.stack([self._crop(self.store.maps(j), y, x) for j in ks])
+        zs = np.stack([self.store.z_stats(j).astype(np.float32) for j in ks])
+        if self.window == 1:
+            crops, zs = crops[0], zs[0]
+        return {"maps": torch.from_numpy(crops), "z_stats": torch.from_numpy(zs)}

@@ -12,6 +12,16 @@ the predicted residual and (target - input) in normalised residual units over co
 RUN/best.pt when the validation loss improves, with RUN/history.json, RUN/loss.png and at the end
 RUN/metrics.json (samples per second, losses). ``--resume`` continues from RUN/last.pt.
 
+``--temporal`` trains a network with the previous frame's refined maps as input (model.py) on
+windows of ``--window`` consecutive frames of a run (training/temporal_loss.py): the first frame
+without a previous one (a run's first frame, a cut), each later one on the network's own output
+for the frame before, gradients through the whole window; the loss adds ``--temporal-weight``
+times the mean squared frame-to-frame change of the refined maps (the flicker of Fig 25).
+
+``--until-flat F`` stops once the validation loss has been flat over the last fifth of the steps
+(max / min - 1 <= F over the validations there, at least 4 of them), the convergence rule of
+the shipped weights; ``metrics.json`` and the checkpoints record whether and where it held.
+
 Under torchrun (WORLD_SIZE > 1) it runs DistributedDataParallel: NCCL on CUDA (device
 cuda:LOCAL_RANK), gloo on CPU, a DistributedSampler over the patches, rank 0 writing every file.
 ``--batch`` is per process.
@@ -39,6 +49,7 @@ from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_paramete
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
+from training.temporal_loss import flat_since, window_loss
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -68,11 +79,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--amp", choices=("auto", "on", "off"), default="auto", help="bf16 autocast (auto: on CUDA)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cache", default=None, help="uncompressed cache folder (default DATA/cache)")
+    p.add_argument("--temporal", action="store_true",
+                   help="previous-frame input (a new run only; on resume: the checkpoint's)")
+    p.add_argument("--window", type=int, default=3, help="frames per temporal training window")
+    p.add_argument("--temporal-weight", type=float, default=0.003,
+                   help="weight of the frame-to-frame change in the loss (temporal networks)")
+    p.add_argument("--until-flat", type=float, default=None, metavar="F",
+                   help="stop when the validation loss varied by at most F (e.g. 0.02) over the last fifth of the steps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     if args.steps < 1 or args.batch < 1 or args.val_every < 1 or args.lr_every < 1 or args.epoch_steps < 1:
         p.error("--steps, --batch, --val-every, --lr-every and --epoch-steps must be >= 1")
+    if args.window < 2 or args.temporal_weight < 0 or (args.until_flat is not None and args.until_flat <= 0):
+        p.error("--window must be >= 2, --temporal-weight >= 0, --until-flat > 0")
     return args
 
 
@@ -111,10 +131,13 @@ class _Dist:
             dist.destroy_process_group()
 
 
-def _batch_loss(model, config, batch, device, amp: bool):
-    """Eq 7 on a batch of patches: (mean loss, sum of squared errors, number of terms)."""
+def _batch_loss(model, config, batch, device, amp: bool, temporal_weight: float = 0.0):
+    """The loss of a batch: (mean loss, sum of squared errors, number of terms); Eq 7 on single
+    frames, the window loss of training/temporal_loss.py for a temporal network."""
     maps = batch["maps"].to(device, non_blocking=True)
     zs = batch["z_stats"].to(device, non_blocking=True)
+    if config.temporal:
+        return window_loss(model, config, maps, zs, amp, temporal_weight)
     D, Z, M, tD, tZ = maps.unbind(1)
     z_stats = (zs[:, 0].view(-1, 1, 1), zs[:, 1].view(-1, 1, 1).clamp_min(config.z_eps))
     norm = normalize_maps(config, D, Z, M, z_stats)
@@ -126,12 +149,12 @@ def _batch_loss(model, config, batch, device, amp: bool):
     return loss, loss.detach() * count.clamp_min(1.0), count
 
 
-def _validate(model, config, loader, ctx: _Dist, amp: bool) -> float:
+def _validate(model, config, loader, ctx: _Dist, amp: bool, temporal_weight: float = 0.0) -> float:
     model.eval()
     acc = torch.zeros(2, dtype=torch.float64, device=ctx.device)
     with torch.no_grad():
         for batch in loader:
-            _, sq, count = _batch_loss(model, config, batch, ctx.device, amp)
+            _, sq, count = _batch_loss(model, config, batch, ctx.device, amp, temporal_weight)
             acc += torch.stack([sq.double(), count.double()])
     model.train()
     acc = ctx.all_sum(acc)
@@ -187,7 +210,8 @@ def _train(args, ctx: _Dist) -> dict:
     ctx.barrier()
     if not ctx.main:
         store = MapStore(args.data, args.cache)
-    train_ids, val_ids = split_frames(store, args.split, args.val_fraction)
+    train_ids, val_ids = split_frames(store, args.split, args.val_fraction,
+                                      window=args.window if args.temporal else 1)
 
     last = out / "last.pt"
     ckpt = None
@@ -197,7 +221,7 @@ def _train(args, ctx: _Dist) -> dict:
         check_architecture(last, config, args.arch, args.preset)
     else:
         norm = estimate_normalization(store, train_ids)
-        config = network_config(args.arch or "unet", args.preset or "paper", **norm)
+        config = network_config(args.arch or "unet", args.preset or "paper", temporal=args.temporal, **norm)
     torch.manual_seed(args.seed)
     model = build_model(config)
     start_step = 0
@@ -222,9 +246,12 @@ def _train(args, ctx: _Dist) -> dict:
         if ckpt.get("scheduler") is not None:
             scheduler.load_state_dict(ckpt["scheduler"])
 
+    window = args.window if config.temporal else 1
+    tw = args.temporal_weight if config.temporal else 0.0
     train_set = PatchDataset(store, train_ids, args.patch, args.batch * ctx.world * args.epoch_steps,
-                             args.min_coverage, seed=args.seed)
-    val_set = PatchDataset(store, val_ids, args.patch, args.val_patches, args.min_coverage, seed=args.seed + 1)
+                             args.min_coverage, seed=args.seed, window=window)
+    val_set = PatchDataset(store, val_ids, args.patch, args.val_patches, args.min_coverage, seed=args.seed + 1,
+                           window=window)
     train_sampler = DistributedSampler(train_set, ctx.world, ctx.rank, shuffle=True, seed=args.seed,
                                        drop_last=True) if ctx.world > 1 else None
     val_sampler = DistributedSampler(val_set, ctx.world, ctx.rank, shuffle=False) if ctx.world > 1 else None
@@ -257,7 +284,7 @@ def _train(args, ctx: _Dist) -> dict:
     bar = tqdm(total=args.steps, initial=start_step, disable=not ctx.main or args.no_progress,
                desc="train", dynamic_ncols=True)
     if start_step == 0:
-        val_loss = _validate(net, config, val_loader, ctx, amp)
+        val_loss = _validate(net, config, val_loader, ctx, amp, tw)
         history.append({"step": 0, "train_loss": None, "val_loss": val_loss, "lr": args.lr})
         if ctx.main:
             save(0, val_loss)
@@ -269,6 +296,8 @@ def _train(args, ctx: _Dist) -> dict:
     val_loss = history[-1]["val_loss"] if history else math.inf
     deadline = time.perf_counter() + 60.0 * args.time_limit if args.time_limit else None
     stopped_early = False
+    converged_at = start_step if args.until_flat and flat_since(history, args.until_flat) else None
+    stopped_early = converged_at is not None
     while step < args.steps and not stopped_early:
         train_set.set_epoch(step)  # unique per data pass, also after a resume
         if train_sampler is not None:
@@ -276,7 +305,7 @@ def _train(args, ctx: _Dist) -> dict:
         for batch in train_loader:
             if step >= args.steps:
                 break
-            loss, _, _ = _batch_loss(net, config, batch, device, amp)
+            loss, _, _ = _batch_loss(net, config, batch, device, amp, tw)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -303,9 +332,12 @@ def _train(args, ctx: _Dist) -> dict:
                 run_loss.zero_()
                 run_n = 0
                 tv = time.perf_counter()
-                val_loss = _validate(net, config, val_loader, ctx, amp)
+                val_loss = _validate(net, config, val_loader, ctx, amp, tw)
                 history.append({"step": step, "train_loss": train_loss, "val_loss": val_loss,
                                 "lr": optimizer.param_groups[0]["lr"]})
+                if args.until_flat is not None and converged_at is None:
+                    converged_at = step if flat_since(history, args.until_flat) else None
+                    stopped_early = stopped_early or converged_at is not None
                 bar.set_postfix(train=f"{train_loss:.4g}", val=f"{val_loss:.4g}")
                 if ctx.main:
                     save(step, val_loss)
@@ -320,7 +352,12 @@ def _train(args, ctx: _Dist) -> dict:
     metrics = {
         "steps": step,
         "steps_this_run": step - start_step,
-        "stopped_at_time_limit": stopped_early,
+        "stopped_at_time_limit": stopped_early and converged_at is None,
+        "converged_at_step": converged_at,
+        "convergence_rule": (f"validation loss max/min - 1 <= {args.until_flat} over the last fifth of the steps"
+                             if args.until_flat else None),
+        "temporal": config.temporal,
+        "temporal_weight": tw,
         "batch_per_process": args.batch,
         "world_size": ctx.world,
         "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",

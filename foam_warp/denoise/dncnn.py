@@ -22,7 +22,7 @@ class DnCNN(ResidualNet):
             raise ValueError(f"DnCNN needs arch 'dncnn', got {config.arch!r}")
         self.config = config
         k, f, layers = config.kernel, config.channels[0], config.convs[0]
-        self.stem = _conv(3, f, k)
+        self.stem = _conv(config.in_channels, f, k)
         body: list[nn.Module] = []
         for _ in range(layers - 2):
             body += [_conv(f, f, k, bias=False), nn.BatchNorm2d(f), nn.ReLU(inplace=True)]

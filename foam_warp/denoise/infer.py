@@ -10,9 +10,15 @@ model.py), channels-last memory, cuDNN autotuning, and the whole call (normalisa
 de-normalisation, writes) captured once in a torch CUDA graph and replayed afterwards. The first
 call on a given MapState captures (it synchronises the device once); if capture fails the
 denoiser warns and runs eagerly. On CPU it runs eagerly in float32.
+
+A temporal network (``config.temporal``) also reads the previous frame's D*, Z* and writes this
+frame's into its ``TemporalState`` (Warp arrays, so a simulation checkpoint saves them and a
+resumed run continues exactly). ``reset()`` forgets the previous frame (a camera cut); a call
+with another camera than the last resets by itself.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 
@@ -26,17 +32,21 @@ _PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.floa
 
 
 def denoise_arrays(model: ResidualNet, D: torch.Tensor, Z: torch.Tensor, M: torch.Tensor,
-                   z_stats=None) -> tuple[torch.Tensor, torch.Tensor]:
+                   z_stats=None, prev=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Denoised (D*, Z*) of maps of shape (H, W) or (B, H, W), float32, on the model's device.
 
     Uses the normalisation constants of ``model.config``; no gradient bookkeeping is switched
-    off here (wrap in torch.no_grad() for inference).
+    off here (wrap in torch.no_grad() for inference). prev: the previous frame's (D*, Z*, valid)
+    for a temporal network (``model.normalize_maps``), maps shaped like D, valid a scalar tensor
+    per map; None: no previous frame.
     """
     squeeze = D.dim() == 2
     if squeeze:
         D, Z, M = D.unsqueeze(0), Z.unsqueeze(0), M.unsqueeze(0)
+        if prev is not None:
+            prev = (prev[0].unsqueeze(0), prev[1].unsqueeze(0), prev[2].reshape(1, 1, 1))
     D, Z, M = D.float(), Z.float(), M.float()
-    norm = normalize_maps(model.config, D, Z, M, z_stats)
+    norm = normalize_maps(model.config, D, Z, M, z_stats, prev)
     r = model(norm.x)
     Ds, Zs = apply_residual(model.config, norm, D, Z, r)
     if squeeze:
@@ -44,16 +54,35 @@ def denoise_arrays(model: ResidualNet, D: torch.Tensor, Z: torch.Tensor, M: torc
     return Ds, Zs
 
 
+@dataclasses.dataclass
+class TemporalState:
+    """What a temporal network keeps between frames: the last refined maps, shape (Ny, Nx)."""
+
+    prev_D: "wp.array"  # D* of the previous frame
+    prev_Z: "wp.array"  # Z* of the previous frame (+inf where uncovered)
+    valid: "wp.array"   # (1,) float32: 1 once a frame was denoised since the last reset
+
+    @classmethod
+    def zeros(cls, shape, device) -> "TemporalState":
+        import warp as wp
+
+        return cls(wp.zeros(shape, dtype=float, device=device), wp.full(shape, float("inf"), dtype=float, device=device),
+                   wp.zeros(1, dtype=float, device=device))
+
+
 class MapDenoiser:
     """Network denoiser of a MapState (interfaces.md).
 
     checkpoint: "default" (the shipped weights), a checkpoint path, or a ResidualNet instance.
     device: Warp device (or its name) of the maps. precision: "auto" (bf16 on CUDA, fp32 on CPU),
-    "bf16", "fp16" or "fp32". graph: capture the call in a CUDA graph on CUDA.
+    "bf16", "fp16" or "fp32". graph: capture the call in a CUDA graph on CUDA. shape: the maps'
+    (Ny, Nx), so a temporal network's state exists before the first call (a checkpoint restores
+    into it); default: allocated at the first call.
     Raises CheckpointError(path, reason) for a missing, corrupt or mismatched checkpoint.
     """
 
-    def __init__(self, checkpoint="default", device="cpu", precision: str = "auto", graph: bool = True):
+    def __init__(self, checkpoint="default", device="cpu", precision: str = "auto", graph: bool = True,
+                 shape: tuple[int, int] | None = None):
         import warp as wp
 
         self.device = wp.get_device(device)
@@ -77,6 +106,34 @@ class MapDenoiser:
         self.use_graph = graph and is_cuda and os.environ.get("FOAM_WARP_DENOISE_GRAPH", "1") != "0"
         self._graph = None
         self._graph_key = None
+        self.temporal: TemporalState | None = None
+        """The previous frame's maps of a temporal network (None otherwise, or before the first call)."""
+        if self.config.temporal and shape is not None:
+            self.temporal = TemporalState.zeros(tuple(shape), self.device)
+        self._camera_key = None
+
+    def reset(self) -> None:
+        """Forget the previous frame (a camera cut): the next call denoises as on a first frame."""
+        if self.temporal is not None:
+            self.temporal.valid.zero_()
+
+    def _state_views(self, shape):
+        import warp as wp
+
+        if not self.config.temporal:
+            return ()
+        if self.temporal is None or tuple(self.temporal.prev_D.shape) != tuple(shape):
+            self.temporal = TemporalState.zeros(tuple(shape), self.device)
+        t = self.temporal
+        return tuple(wp.to_torch(a, requires_grad=False) for a in (t.prev_D, t.prev_Z, t.valid))
+
+    def _check_camera(self, camera) -> None:
+        if camera is None:
+            return
+        key = tuple(float(v) for v in camera.P.ravel())
+        if self._camera_key is not None and key != self._camera_key:
+            self.reset()
+        self._camera_key = key
 
     def _views(self, maps):
         import warp as wp
@@ -89,11 +146,15 @@ class MapDenoiser:
                 raise ValueError(f"map shapes differ: {[x.shape for x in arrays]}")
         return tuple(wp.to_torch(a, requires_grad=False) for a in arrays)
 
-    def _run(self, D, Z, M, out_D, out_Z) -> None:
+    def _run(self, D, Z, M, out_D, out_Z, *state) -> None:
         with torch.no_grad():
-            Ds, Zs = denoise_arrays(self.model, D, Z, M)
+            Ds, Zs = denoise_arrays(self.model, D, Z, M, prev=state or None)
             out_D.copy_(Ds)
             out_Z.copy_(Zs)
+            if state:
+                state[0].copy_(Ds)
+                state[1].copy_(Zs)
+                state[2].fill_(1.0)
 
     def _torch_stream(self):
         import warp as wp
@@ -107,8 +168,11 @@ class MapDenoiser:
         side = torch.cuda.Stream(self.torch_device)
         side.wait_stream(main)
         with torch.cuda.stream(side):
+            kept = [v.clone() for v in views[5:]]  # the warm-up calls must not advance the state
             for _ in range(3):
                 self._run(*views)
+            for v, k in zip(views[5:], kept):
+                v.copy_(k)
         main.wait_stream(side)
         graph = torch.cuda.CUDAGraph()
         try:
@@ -124,9 +188,14 @@ class MapDenoiser:
         self._graph = graph
         self._graph_key = tuple((v.data_ptr(), tuple(v.shape)) for v in views)
 
-    def __call__(self, maps) -> None:
-        """Denoise maps.accel/depth/mask into maps.accel_f/depth_f (in place, on the maps' device)."""
+    def __call__(self, maps, camera=None) -> None:
+        """Denoise maps.accel/depth/mask into maps.accel_f/depth_f (in place, on the maps' device).
+
+        camera: the maps' camera (``screen.camera.Camera``); a camera other than the last call's
+        is a cut (``reset``). None: no check."""
+        self._check_camera(camera)
         views = self._views(maps)
+        views = views + self._state_views(views[0].shape)
         if self.torch_device.type != "cuda":
             self._run(*views)
             return

@@ -15,9 +15,17 @@ Architecture (``arch="unet"``, preset ``paper``), for an input of H x W nodes:
 - head (ConvNet r7): one 5x5 convolution to the two residual channels (D, Z), zero-initialised.
 
 Presets: ``paper`` (above, 51.6M parameters: 206 MB in float32, 103 MB in float16), ``compact``
-(the paper's topology with encoder channels capped at 128: 7.5M parameters, 15 MB in float16, a
-size that can ship inside the package) and ``small`` (3 levels, 32 channels, 1.2M parameters, for
-CPU). DnCNN presets: ``paper`` and ``compact`` are 17 layers of 64 channels, ``small`` 8 of 32.
+(the paper's topology with encoder channels capped at 128: 7.5M parameters, 15 MB in float16),
+``small`` (3 levels, 32 channels, 1.2M parameters) and ``fast`` (4 levels of 3x3 convolutions,
+32 to 96 channels, 0.3M parameters: the shipped preset, under 1 ms a 400x300 map on an H100).
+DnCNN presets: ``paper`` and ``compact`` are 17 layers of 64 channels, ``small`` 8 of 32.
+
+Temporal input (``temporal=True``, issue 14): three more input channels carry the previous
+frame's refined maps D*_{t-1}, Z*_{t-1} and their coverage (normalised like this frame's maps,
+with this frame's depth statistics), so the network can keep what it refined a frame ago instead
+of re-deciding every frame from the noise (less flicker). The camera is fixed per scene, so the
+previous maps need no reprojection; on the first frame of a run, after a camera cut or a
+``reset``, the previous-frame channels are all zero (uncovered), which the network is trained on.
 
 Deviations from the paper: the paper feeds a half-size map and upsamples once more (ConvNet r6)
 to the full map; here the network runs at the map's own resolution, so r6 is dropped. The head
@@ -50,7 +58,7 @@ import torch.nn.functional as F
 from torch import nn
 
 ARCHS = ("unet", "dncnn")
-PRESETS = ("paper", "compact", "small")
+PRESETS = ("paper", "compact", "small", "fast")
 
 _PRESET_FIELDS = {
     ("unet", "paper"): dict(kernel=5, channels=(64, 128, 256, 512, 512), convs=(2, 2, 3, 3, 4),
@@ -59,6 +67,8 @@ _PRESET_FIELDS = {
                               decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2)),
     ("unet", "small"): dict(kernel=5, channels=(32, 64, 128), convs=(2, 2, 2),
                             decoder_channels=32, decoder_convs=(2, 2, 2)),
+    ("unet", "fast"): dict(kernel=3, channels=(32, 48, 64, 96), convs=(2, 2, 2, 2),
+                           decoder_channels=32, decoder_convs=(2, 2, 2, 2)),
     ("dncnn", "paper"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=0, decoder_convs=()),
     ("dncnn", "compact"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=0, decoder_convs=()),
     ("dncnn", "small"): dict(kernel=3, channels=(32,), convs=(8,), decoder_channels=0, decoder_convs=()),
@@ -76,6 +86,7 @@ class NetworkConfig:
     convs = (total conv layers,); the decoder fields are unused (0, ()).
     d_scale: D normalisation (m/s). res_scale_d, res_scale_z: residual units (dimensionless).
     z_eps: floor of the per-map depth standard deviation.
+    temporal: the previous frame's refined maps are three more inputs (module docstring).
     """
 
     arch: str = "unet"
@@ -89,6 +100,7 @@ class NetworkConfig:
     res_scale_d: float = 1.0
     res_scale_z: float = 1.0
     z_eps: float = 1e-6
+    temporal: bool = False
 
     def __post_init__(self):
         if self.arch not in ARCHS:
@@ -101,10 +113,17 @@ class NetworkConfig:
             raise ValueError("unet needs one decoder level per encoder stage")
         if self.arch == "dncnn" and self.convs[0] < 2:
             raise ValueError("dncnn needs at least 2 layers")
+        if not isinstance(self.temporal, bool):
+            raise ValueError(f"temporal must be true or false, got {self.temporal!r}")
         for name in ("d_scale", "res_scale_d", "res_scale_z", "z_eps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
+
+    @property
+    def in_channels(self) -> int:
+        """D, Z, M of this frame, plus D*, Z*, M of the previous one when temporal."""
+        return 6 if self.temporal else 3
 
     @property
     def levels(self) -> int:
@@ -155,7 +174,7 @@ def _zero_conv(cin: int, cout: int, k: int) -> nn.Conv2d:
 class ResidualNet(nn.Module):
     """Base of both architectures: an fp32 stem, a body in any dtype, a zero-initialised head.
 
-    forward(x) takes normalised maps (B, 3, H, W) = (D, Z, M) and returns the residual
+    forward(x) takes normalised maps (B, C, H, W) = (D, Z, M[, D*_prev, Z*_prev, M_prev]) and returns the residual
     (B, 2, H, W) in float32, in residual units (see the module docstring).
     """
 
@@ -179,7 +198,7 @@ class ResidualUNet(ResidualNet):
             raise ValueError(f"ResidualUNet needs arch 'unet', got {config.arch!r}")
         self.config = config
         k, ch, dc = config.kernel, config.channels, config.decoder_channels
-        self.stem = _conv(3, ch[0], k)
+        self.stem = _conv(config.in_channels, ch[0], k)
         self.encoder = nn.ModuleList()
         for i, (c, n) in enumerate(zip(ch, config.convs)):
             cin = ch[0] if i == 0 else ch[i - 1]
@@ -252,7 +271,8 @@ def prepare_inference(model: ResidualNet, device, dtype: torch.dtype = torch.flo
 class NormalizedMaps:
     """Network input of a batch of maps and what is needed to undo the normalisation.
 
-    x: (B, 3, H, W) normalised D, Z, M; covered: (B, H, W) bool; z_mean, z_std: (B, 1, 1).
+    x: (B, C, H, W) normalised D, Z, M (and the previous frame's, when temporal); covered: (B, H, W)
+    bool; z_mean, z_std: (B, 1, 1).
     """
 
     x: torch.Tensor
@@ -270,17 +290,29 @@ def z_statistics(Z: torch.Tensor, covered: torch.Tensor, eps: float) -> tuple[to
 
 
 def normalize_maps(config: NetworkConfig, D: torch.Tensor, Z: torch.Tensor, M: torch.Tensor,
-                   z_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> NormalizedMaps:
+                   z_stats: tuple[torch.Tensor, torch.Tensor] | None = None, prev=None) -> NormalizedMaps:
     """Normalised network input of maps D, Z, M of shape (B, H, W) (float32).
 
     z_stats: per-map (mean, std) of shape (B, 1, 1) to use instead of this map's own, e.g. the
     full frame's statistics for a training patch.
+    prev (temporal networks): (D*_prev, Z*_prev, valid) of the previous frame, maps of shape
+    (B, H, W) (Z*_prev = +inf where uncovered) and valid of shape (B, 1, 1), 0 where there is no
+    previous frame (first frame, cut); None: no previous frame for any map.
     """
     covered = M > 0.5
     z_mean, z_std = z_stats if z_stats is not None else z_statistics(Z, covered, config.z_eps)
     xd = torch.where(covered, D / config.d_scale, 0.0)
     xz = torch.where(covered, (Z - z_mean) / z_std, 0.0)
-    x = torch.stack([xd, xz, covered.to(torch.float32)], dim=1)
+    channels = [xd, xz, covered.to(torch.float32)]
+    if config.temporal:
+        if prev is None:
+            channels += [torch.zeros_like(xd)] * 3
+        else:
+            pd, pz, valid = prev
+            had = torch.isfinite(pz) & (valid > 0.5)
+            channels += [torch.where(had, pd / config.d_scale, 0.0),
+                         torch.where(had, (pz - z_mean) / z_std, 0.0), had.to(torch.float32)]
+    x = torch.stack(channels, dim=1)
     return NormalizedMaps(x, covered, z_mean, z_std)
 
 
