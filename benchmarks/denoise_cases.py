@@ -3,7 +3,7 @@
 The call is what the simulation pays per frame: normalisation, the network, de-normalisation
 and the writes into D*, Z*, reading and writing Warp arrays zero-copy. The maps are synthetic
 (a covered blob with noisy D and Z, about 60% coverage); the weights are the untrained network's
-(the time does not depend on their values). Target: 400x300 at or under 2 ms on an H100/H200.
+(the time does not depend on their values). Target: 400x300 under 1 ms on an H100 (issue 14) for the shipped ``fast`` temporal preset.
 
 On CUDA each repetition is timed by CUDA events on Warp's stream (the denoiser runs its captured
 graph there); on the CPU by the host clock around a synchronisation. Results in milliseconds:
@@ -47,15 +47,17 @@ def synthetic_maps(device, H: int = 300, W: int = 400, seed: int = 0):
 
 
 def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dtype: str = "auto",
-                  arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50) -> dict:
-    """One MapDenoiser call (network ``arch``/``preset`` at ``dtype``) on H x W maps."""
+                  arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50,
+                  temporal: bool = False) -> dict:
+    """One MapDenoiser call (network ``arch``/``preset`` at ``dtype``, with the previous frame's
+    maps as input when ``temporal``: the shipped ``fast`` network) on H x W maps."""
     import warp as wp
 
     from foam_warp.denoise.infer import MapDenoiser
     from foam_warp.denoise.model import build_model, count_parameters, network_config
 
     device = wp.get_device(device)
-    model = build_model(network_config(arch, preset))
+    model = build_model(network_config(arch, preset, temporal=temporal))
     den = MapDenoiser(model, device, precision=dtype, graph=graph)
     maps = synthetic_maps(device, H, W)
     if device.is_cuda:
@@ -77,7 +79,7 @@ def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dty
 
         result = measure(lambda: den(maps), device, warmup=min(warmup, 2), repeat=repeat) | {
             "timing": "host clock around sync"}
-    return {"case": f"denoise_{arch}_{preset}", "device": f"{device.alias} ({device.name})", "H": H, "W": W,
+    return {"case": f"denoise_{arch}_{preset}" + ("_temporal" if temporal else ""), "device": f"{device.alias} ({device.name})", "H": H, "W": W,
             "arch": arch, "preset": preset, "precision": den.precision, "graph": den._graph is not None,
             "parameters": count_parameters(model), **result}
 
@@ -235,8 +237,11 @@ def run_all(device, H: int = 300, W: int = 400, repeat: int = 50) -> list[dict]:
     import warp as wp
 
     device = wp.get_device(device)
-    out = [bench_network(device, "small", H, W, repeat=repeat if device.is_cuda else 3)]
+    out = [bench_network(device, "fast", H, W, repeat=repeat if device.is_cuda else 5, temporal=True),
+           bench_network(device, "small", H, W, repeat=repeat if device.is_cuda else 3)]
     if device.is_cuda:
+        out += [bench_network(device, "fast", H, W, dtype=d, repeat=repeat, temporal=True) for d in ("fp16", "fp32")]
+        out.append(bench_network(device, "fast", H, W, graph=False, repeat=repeat, temporal=True))
         out += [bench_network(device, "compact", H, W, repeat=repeat),
                 bench_network(device, "paper", H, W, repeat=repeat),
                 bench_network(device, "paper", H, W, dtype="fp16", repeat=repeat),
