@@ -388,6 +388,28 @@ def test_evaluate_end_to_end_with_fake_simulation(tmp_path, fake_backend):
     assert "step 12" in path.read_text()
 
 
+def test_evaluate_variants_with_fake_simulation(tmp_path, fake_backend):
+    from foam_warp.denoise.checkpoint import save_checkpoint
+    from foam_warp.denoise.model import build_model, network_config
+
+    cfg = network_config("unet", "small")
+    a = save_checkpoint(tmp_path / "a.pt", build_model(cfg), cfg, step=3)
+    b = save_checkpoint(tmp_path / "b.pt", build_model(cfg), cfg, step=4)
+    args = evaluate.parse_args(["--scenes", "tank.yaml", "--checkpoint", str(a), "--variant", f"temporal={b}",
+                                "--out", str(tmp_path / "rep"), "--device", "cpu", "--frames", "3",
+                                "--repeats", "1", "--methods", "binomial", "adaptive", "network"])
+    path = evaluate.evaluate(args, log=lambda s: None)
+    kinds = [(s.scene.denoiser.kind, s.scene.denoiser.checkpoint) for s in fake_backend.instances]
+    assert kinds == [("binomial", "default"), ("adaptive", "default"), ("network", str(a)), ("network", str(b))]
+    assert len({id(s.denoiser) for s in fake_backend.instances[2:]}) == 2  # a fresh denoiser per run
+    data = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert [s["method"] for s in data["summaries"]] == ["binomial", "adaptive", "network", "network_temporal"]
+    assert [c["method"] for c in data["criteria"]] == ["network", "network_temporal"]
+    text = path.read_text()
+    assert "- network_temporal: all criteria hold on every scene: no" in text  # untrained: the raw maps
+    assert "network_temporal checkpoint" in text and "step 4" in text
+
+
 def test_export_writes_half_weights_and_card(data_dir, tmp_path):
     from foam_warp.denoise.checkpoint import build_model_from_checkpoint
     from training import export

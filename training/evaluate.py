@@ -1,10 +1,16 @@
-"""Evaluate map denoisers in the simulation loop on held-out scene runs (issue 5, point 7).
+"""Evaluate map denoisers in the simulation loop on held-out scene runs (issues 5 and 14).
 
     python -m training.evaluate --scenes a.yaml ... [--checkpoint CKPT] [--dncnn CKPT] --out REPORT_DIR
-        [--methods none binomial adaptive dncnn network] [--frames F] [--device D] [--set KEY=VALUE]...
+        [--methods none binomial adaptive dncnn network] [--variant NAME=CKPT]... [--frames F]
+        [--device D] [--repeats N] [--set KEY=VALUE]...
 
-Per scene and method the scene is simulated with ``denoiser.kind`` set to the method (dncnn and
-network: ``kind = network`` with ``denoiser.checkpoint`` set to the checkpoint) and per frame:
+The held-out scenes are training/heldout/*.yaml (never training data, unlike scenes/*.yaml).
+``--variant NAME=CKPT`` (repeatable) adds a network method ``network_NAME`` running that
+checkpoint, evaluated like ``network`` (NAME: letters, digits and _).
+
+Per scene and method the scene is simulated with ``denoiser.kind`` set to the method (dncnn,
+network and network_NAME: ``kind = network`` with ``denoiser.checkpoint`` set to the checkpoint),
+each run in a fresh Simulation (so a stateful denoiser starts from nothing), and per frame:
 
 - map error of D* and Z* against the adaptive target (Eq 6 applied to the same raw maps, the
   training target) over covered nodes: MSE and PSNR = 10 log10(peak^2 / MSE), with peak the
@@ -16,13 +22,15 @@ network: ``kind = network`` with ``denoiser.checkpoint`` set to the checkpoint) 
   frame's maps, device synchronised; network methods include normalisation and writes).
 
 The water does not depend on the denoiser, so every method sees the same raw maps. Writes
-REPORT_DIR/report.md with tables and PNG plots and REPORT_DIR/results.json.
+REPORT_DIR/report.md with tables, the issue-14 criteria of every network method (flicker below
+adaptive, foam 95-110% of adaptive, MSE D and Z below binomial and dncnn: ``training.eval_report``)
+and PNG plots, and REPORT_DIR/results.json.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -31,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from foam_warp.scene.errors import UserError
+from training.eval_report import criteria, criteria_table, criteria_verdicts, findings, write_report  # noqa: F401
 
 METHODS = ("none", "binomial", "adaptive", "dncnn", "network")
 NETWORK_METHODS = ("dncnn", "network")
@@ -148,9 +157,38 @@ class MethodResult:
         }
 
 
+def is_network_method(method: str) -> bool:
+    """dncnn, network and the variants network_NAME run the network denoiser."""
+    return method in NETWORK_METHODS or method.startswith("network_")
+
+
+VARIANT_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+
+
+def parse_variants(items) -> dict[str, str]:
+    """``NAME=CKPT`` strings -> {"network_NAME": CKPT}; UserError on a bad name or a missing file."""
+    from foam_warp.denoise.checkpoint import resolve_checkpoint_path
+
+    out: dict[str, str] = {}
+    for item in items or ():
+        name, sep, ckpt = item.partition("=")
+        if not sep or not name or not ckpt:
+            raise UserError(f"--variant {item!r}: expected NAME=CKPT")
+        if not VARIANT_NAME.match(name):
+            raise UserError(f"--variant {item!r}: NAME must hold only letters, digits and _ (got {name!r})")
+        method = f"network_{name}"
+        if method in out:
+            raise UserError(f"--variant {item!r}: {name!r} is named twice")
+        path = resolve_checkpoint_path(ckpt)
+        if not path.is_file():
+            raise UserError(f"--variant {item!r}: no checkpoint file {str(path)!r}")
+        out[method] = str(path)
+    return out
+
+
 def method_overrides(method: str, checkpoints: dict[str, str]) -> list[str]:
     """Scene overrides selecting a method's denoiser."""
-    if method in NETWORK_METHODS:
+    if is_network_method(method):
         return ["denoiser.kind=network", f"denoiser.checkpoint={checkpoints[method]}"]
     return [f"denoiser.kind={method}"]
 
@@ -210,7 +248,7 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
             result.sample = {"frame": i + 1, "raw_D": maps.accel.numpy().copy(), "D_star": D_star, "M": M}
     result.flicker_series, result.flicker_var = fl.series, fl.variance
     maps = sim.screen.maps
-    if method in NETWORK_METHODS:
+    if is_network_method(method):
         fn = (lambda: sim.denoiser(maps))
     else:
         fn = (lambda: sim.screen.filter(method))
@@ -220,148 +258,6 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
     return result
 
 
-def _fmt(v, digits: int = 4) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if isinstance(v, float) and math.isinf(v):
-        return "inf"
-    if isinstance(v, int):
-        return str(v)
-    return f"{v:.{digits}g}"
-
-
-def _table(rows: list[dict], adaptive_foam: dict[str, float]) -> list[str]:
-    head = ("| method | MSE D | PSNR D (dB) | MSE Z | PSNR Z (dB) | foam max | foam mean | foam vs adaptive "
-            "| flicker var | ms/map |")
-    lines = [head, "|" + "---|" * 10]
-    for r in rows:
-        ref = adaptive_foam.get(r["scene"])
-        share = f"{100.0 * r['foam_mean'] / ref:.1f}%" if ref else "-"
-        lines.append(f"| {r['method']} | {_fmt(r['mse_d'])} | {_fmt(r['psnr_d'])} | {_fmt(r['mse_z'])} | "
-                     f"{_fmt(r['psnr_z'])} | {r['foam_max']} | {_fmt(r['foam_mean'])} | {share} | "
-                     f"{_fmt(r['flicker_var'])} | {_fmt(r['ms_per_map'])} |")
-    return lines
-
-
-def findings(summaries: list[dict]) -> list[str]:
-    """Plain statements comparing the network with the binomial filter and the adaptive target."""
-    out = []
-    scenes = sorted({s["scene"] for s in summaries})
-    by = {(s["scene"], s["method"]): s for s in summaries}
-    for sc in scenes:
-        net, bino, ada = by.get((sc, "network")), by.get((sc, "binomial")), by.get((sc, "adaptive"))
-        if net and bino:
-            for ch in ("d", "z"):
-                a, b = net[f"mse_{ch}"], bino[f"mse_{ch}"]
-                verdict = "lower" if a < b else ("equal" if a == b else "higher")
-                out.append(f"{sc}: network MSE {ch.upper()} {_fmt(a)} vs binomial {_fmt(b)}: {verdict}.")
-        if net and ada and ada["foam_mean"] > 0:
-            share = net["foam_mean"] / ada["foam_mean"]
-            verdict = "at least" if share >= 0.9 else "below"
-            out.append(f"{sc}: network keeps {100 * share:.1f}% of the adaptive target's mean foam count "
-                       f"({verdict} 90%).")
-        if net and bino:
-            a, b = net["flicker_var"], bino["flicker_var"]
-            verdict = "less" if a < b else ("equal" if a == b else "more")
-            out.append(f"{sc}: network flicker variance {_fmt(net['flicker_var'])} vs binomial "
-                       f"{_fmt(bino['flicker_var'])}: {verdict}.")
-    return out
-
-
-def _plot(results: list[MethodResult], out_dir: Path) -> dict[str, list[str]]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figures: dict[str, list[str]] = {}
-    for sc in sorted({r.scene for r in results}):
-        rs = [r for r in results if r.scene == sc]
-        names = []
-        for key, ylabel, data in (("foam", "foam particles", lambda r: r.foam),
-                                  ("flicker", "variance of dD*/dt ((m/s^2)^2)", lambda r: r.flicker_series)):
-            fig, ax = plt.subplots(figsize=(7, 4))
-            for r in rs:
-                y = data(r)
-                start = 1 if key == "foam" else 2
-                ax.plot(np.arange(start, start + len(y)), y, label=r.method)
-            ax.set_xlabel("frame")
-            ax.set_ylabel(ylabel)
-            if key == "flicker":
-                ax.set_yscale("log")
-            ax.set_title(f"{sc}: {key}")
-            ax.grid(True, alpha=0.3)
-            ax.legend()
-            fig.tight_layout()
-            name = f"{key}_{sc}.png"
-            fig.savefig(out_dir / name, dpi=100)
-            plt.close(fig)
-            names.append(name)
-        samples = [r for r in rs if r.sample is not None]
-        if samples:
-            fig, axes = plt.subplots(1, len(samples) + 1, figsize=(3.2 * (len(samples) + 1), 3))
-            s0 = samples[0].sample
-            cov = s0["M"] > 0.5
-            hi = float(np.percentile(s0["raw_D"][cov], 99)) if cov.any() else 1.0
-            panels = [("raw D", s0["raw_D"], s0["M"])] + [(r.method, r.sample["D_star"], r.sample["M"]) for r in samples]
-            for ax, (title, img, m) in zip(np.atleast_1d(axes), panels):
-                ax.imshow(np.where(m > 0.5, img, np.nan), origin="lower", cmap="inferno", vmin=0, vmax=max(hi, 1e-9))
-                ax.set_title(f"{title} (frame {s0['frame']})", fontsize=8)
-                ax.axis("off")
-            fig.tight_layout()
-            name = f"maps_{sc}.png"
-            fig.savefig(out_dir / name, dpi=100)
-            plt.close(fig)
-            names.append(name)
-        figures[sc] = names
-    return figures
-
-
-def _json_safe(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
-
-
-def write_report(results: list[MethodResult], out_dir, info: dict) -> Path:
-    """REPORT_DIR/report.md (tables, findings, plots) and results.json from the measurements."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summaries = [r.summary() for r in results]
-    adaptive_foam = {s["scene"]: s["foam_mean"] for s in summaries if s["method"] == "adaptive"}
-    figures = _plot(results, out_dir)
-    lines = ["# Denoiser evaluation", ""]
-    for k, v in info.items():
-        lines.append(f"- {k}: {v}")
-    lines += ["", "## Findings", ""]
-    lines += [f"- {f}" for f in findings(summaries)] or ["- (no network and binomial runs to compare)"]
-    for sc in sorted({s["scene"] for s in summaries}):
-        lines += ["", f"## {sc}", ""]
-        lines += _table([s for s in summaries if s["scene"] == sc], adaptive_foam)
-        lines.append("")
-        lines += [f"![{name}]({name})" for name in figures.get(sc, [])]
-    lines += ["", "## Definitions", "",
-              "- MSE and PSNR: D* and Z* against the adaptive filter (Eq 6) of the same raw maps, over covered "
-              "nodes, per frame, averaged over frames; PSNR peak = the target's range over covered nodes.",
-              "- foam: live foam particles per frame (max and mean over the run); 'vs adaptive' = mean / "
-              "the adaptive run's mean.",
-              "- flicker: (D*_t - D*_{t-1}) / dt over nodes covered in both frames; variance pooled over "
-              "all frame pairs (the plot shows it per pair).",
-              "- ms/map: median time of one denoise/filter call on the last frame's maps, device synchronised.", ""]
-    path = out_dir / "report.md"
-    path.write_text("\n".join(lines))
-    (out_dir / "results.json").write_text(json.dumps(_json_safe({
-        "info": info, "summaries": summaries,
-        "per_frame": [{"scene": r.scene, "method": r.method, "mse_d": r.mse_d, "mse_z": r.mse_z,
-                       "psnr_d": r.psnr_d, "psnr_z": r.psnr_z, "foam": r.foam,
-                       "flicker": r.flicker_series} for r in results]}), indent=1))
-    return path
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m training.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenes", nargs="+", required=True, help="held-out scene files")
@@ -369,6 +265,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--dncnn", default=None, help="DnCNN checkpoint (adds the dncnn method)")
     p.add_argument("--out", required=True, help="report folder")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=None, help="default: all available")
+    p.add_argument("--variant", dest="variants", action="append", default=[], metavar="NAME=CKPT",
+                   help="extra network method network_NAME with checkpoint CKPT (repeatable)")
     p.add_argument("--frames", type=int, default=None, help="output frames per run (default: the scene's)")
     p.add_argument("--device", default=None, help="Warp device (default cuda:0 if present, else cpu)")
     p.add_argument("--repeats", type=int, default=20, help="timed calls per method")
@@ -386,13 +284,20 @@ def evaluate(args: argparse.Namespace, log=print) -> Path:
         checkpoints["dncnn"] = str(resolve_checkpoint_path(args.dncnn))
     if "dncnn" in methods and "dncnn" not in checkpoints:
         raise UserError("--methods dncnn needs --dncnn CKPT")
+    variants = parse_variants(args.variants)
+    checkpoints.update(variants)
+    methods += list(variants)
     info = {}
-    for m in NETWORK_METHODS:  # fail on a bad checkpoint before any simulation runs
-        if m in methods:
+    for m in [m for m in methods if is_network_method(m)]:  # fail on a bad checkpoint before any simulation runs
+        try:
             model = build_model_from_checkpoint(checkpoints[m])
             step = load_checkpoint(checkpoints[m])["step"]
-            info[f"{m} checkpoint"] = (f"{checkpoints[m]} ({model.config.arch}/{model.config.preset}, "
-                                       f"step {step}, {sum(p.numel() for p in model.parameters())} parameters)")
+        except UserError as e:
+            raise UserError(f"{m}: {e}") from None
+        except Exception as e:  # a file that is no checkpoint: say which method's, without a traceback
+            raise UserError(f"{m}: cannot load the checkpoint {checkpoints[m]!r}: {type(e).__name__}: {e}") from None
+        info[f"{m} checkpoint"] = (f"{checkpoints[m]} ({model.config.arch}/{model.config.preset}, "
+                                   f"step {step}, {sum(p.numel() for p in model.parameters())} parameters)")
     import warp as wp
 
     device = args.device if args.device is not None else ("cuda:0" if wp.is_cuda_available() else "cpu")
