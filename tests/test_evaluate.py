@@ -122,3 +122,42 @@ def test_variant_errors_exit_2_without_traceback(tmp_path, capsys, variant, msg)
     err = capsys.readouterr().err
     assert rc == 2 and msg in err and "Traceback" not in err and err.startswith("error: ")
     assert not (tmp_path / "rep").exists()
+
+
+def test_run_method_leaves_the_methods_maps_in_place(monkeypatch):
+    """The adaptive target is computed in the maps' filtered arrays; the next frame must find the
+    method's own D*, Z* there again (a temporal denoiser reads its previous output)."""
+    import warp as wp
+    from types import SimpleNamespace
+
+    seen = []
+
+    class Screen:
+        def __init__(self):
+            z = lambda: wp.zeros((3, 4), dtype=wp.float32, device="cpu")  # noqa: E731
+            self.maps = SimpleNamespace(mask=z(), accel=z(), depth=z(), accel_f=z(), depth_f=z())
+            self.maps.mask.fill_(1.0)
+
+        def filter(self, kind):
+            self.maps.accel_f.fill_(-1.0 if kind == "adaptive" else 0.0)
+            self.maps.depth_f.fill_(-1.0 if kind == "adaptive" else 0.0)
+
+    class Sim:
+        def __init__(self, scene, scene_path=None, device="cpu", write_outputs=True):
+            self.scene, self.device, self.screen, self.foam = scene, wp.get_device("cpu"), Screen(), None
+
+        def frames(self):
+            for f in range(self.scene.time.frames):
+                seen.append((float(self.screen.maps.accel_f.numpy()[0, 0]), float(self.screen.maps.depth_f.numpy()[0, 0])))
+                self.screen.maps.accel_f.fill_(float(f + 1))
+                self.screen.maps.depth_f.fill_(float(f + 10))
+                yield {"frame": f + 1, "foam": {"foam_count": 0}}
+
+    def load_scene(path, overrides=()):
+        frames = int([o for o in overrides if o.startswith("time.frames=")][-1].split("=")[1])
+        return SimpleNamespace(name="s", time=SimpleNamespace(fps=30.0, frames=frames))
+
+    monkeypatch.setattr(evaluate, "_load_backend", lambda: (load_scene, Sim))
+    r = evaluate.run_method("s.yaml", "none", {}, "cpu", [], 3, repeats=1, log=lambda s: None)
+    assert seen == [(0.0, 0.0), (1.0, 10.0), (2.0, 11.0)]
+    assert r.mse_d == [4.0, 9.0, 16.0]

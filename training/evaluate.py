@@ -242,8 +242,12 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
         D_star, Z_star = maps.accel_f.numpy().copy(), maps.depth_f.numpy().copy()
         result.foam.append(_foam_count(record, sim))
         fl.add(D_star, M)
-        sim.screen.filter("adaptive")  # the target, from the same raw maps (the next frame recomputes all maps)
+        sim.screen.filter("adaptive")  # the target, from the same raw maps
         result.add_frame(D_star, Z_star, maps.accel_f.numpy(), maps.depth_f.numpy(), M)
+        # put the method's D*, Z* back: the run goes on from what the method made (a temporal
+        # denoiser may read its previous output there), not from the target
+        maps.accel_f.assign(D_star)
+        maps.depth_f.assign(Z_star)
         if i == n_frames // 2:
             result.sample = {"frame": i + 1, "raw_D": maps.accel.numpy().copy(), "D_star": D_star, "M": M}
     result.flicker_series, result.flicker_var = fl.series, fl.variance
@@ -260,7 +264,7 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m training.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenes", nargs="+", required=True, help="held-out scene files")
+    p.add_argument("--scenes", nargs="+", required=True, help="held-out scene files, e.g. training/heldout/*.yaml")
     p.add_argument("--checkpoint", default="default", help="the network's checkpoint (default: shipped weights)")
     p.add_argument("--dncnn", default=None, help="DnCNN checkpoint (adds the dncnn method)")
     p.add_argument("--out", required=True, help="report folder")
