@@ -2,7 +2,8 @@
 # training data): two water columns at the ends of a long tank collapse towards each other and
 # collide head-on over a hump (a static cylinder 0.2 m thick lying across the tank on its floor).
 # The fronts meet above the hump at about 0.4 s and throw up a sheet.
-# Evaluated with `--set domain.resolution=80 --frames 30` (README, "Evaluating denoisers").
+# Evaluated with `--set domain.resolution=80 --frames 30`
+# (README, "Held-out scenes and the issue-14 criteria").
 version: 1
 name: heldout_column_collision
 seed: 0

@@ -2,7 +2,8 @@
 # training data): a box, yawed 30 degrees like a plough blade, is keyframed through a pool 0.12 m
 # deep at 1 m/s for 0.6 s, pushing a bow wave ahead of it, and stops; the wave runs up a
 # static ramp (a wedge mesh, training/heldout/meshes/ramp.obj) against the far wall.
-# Evaluated with `--set domain.resolution=80 --frames 30` (README, "Evaluating denoisers").
+# Evaluated with `--set domain.resolution=80 --frames 30`
+# (README, "Held-out scenes and the issue-14 criteria").
 version: 1
 name: heldout_plow_box
 seed: 0

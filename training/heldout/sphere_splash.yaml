@@ -1,7 +1,8 @@
 # Held-out evaluation scene (training/heldout/, never used for training; scenes/*.yaml are the
 # training data): a block of water dropped from 0.35 m onto a static sphere standing in a shallow
 # pool. The block splits over the sphere and splashes into the pool within the first 0.5 s.
-# Evaluated with `--set domain.resolution=80 --frames 30` (README, "Evaluating denoisers").
+# Evaluated with `--set domain.resolution=80 --frames 30`
+# (README, "Held-out scenes and the issue-14 criteria").
 version: 1
 name: heldout_sphere_splash
 seed: 0
