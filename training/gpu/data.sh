@@ -8,7 +8,7 @@ RES="48 64 96"; FRAMES=30; SHARDS=4; DEV="--device cuda:0"; EXTRA=()
 if [ -n "$SMALL" ]; then RES="12 16"; FRAMES=4; SHARDS=2; DEV="--device cpu"; EXTRA=(--set "screen.resolution=[64,48]"); fi
 T0=$(date +%s)
 for R in $RES; do for I in $(seq 0 $((SHARDS-1))); do
-  python3 -m training.generate --scenes scenes/*.yaml --seeds 2 --frames $FRAMES --shard $I/$SHARDS $DEV \
+  timeout 170 python3 -m training.generate --scenes scenes/*.yaml --seeds 2 --frames $FRAMES --shard $I/$SHARDS $DEV \
     --set domain.resolution=$R "${EXTRA[@]}" --out "$DATA/r$R" > "$DATA/gen_r${R}_$I.log" 2>&1 &
 done; done
 wait
