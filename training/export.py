@@ -18,7 +18,7 @@ from pathlib import Path
 
 from foam_warp.denoise.checkpoint import build_model_from_checkpoint, load_checkpoint, save_checkpoint
 from foam_warp.denoise.model import count_parameters
-from foam_warp.io.atomic import atomic_write_text
+from foam_warp.io.atomic import atomic_write, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import summarize_shards
 
@@ -39,8 +39,15 @@ def model_card(run: Path, ckpt: dict, model, data: dict | None, metrics: dict, e
         " samples/s",
         f"- loss (MSE on the normalised residual, Eq 7): validation {metrics.get('initial_val_loss', float('nan')):.4f}"
         f" untrained -> {metrics.get('best_val_loss', float('nan')):.4f} best; last train {metrics.get('train_loss', float('nan')):.4f}",
-        f"- run folder: `{run.name}` (loss curve `loss.png` there)",
+        f"- run folder: `{run.name}`; loss curve `loss.png` (copied beside this card)",
     ]
+    if cfg.get("temporal"):
+        lines.append(f"- temporal input: the previous frame's refined maps (training/temporal_loss.py), flicker weight "
+                     f"{metrics.get('temporal_weight')} in the loss")
+    if metrics.get("convergence_rule"):
+        at = metrics.get("converged_at_step")
+        lines.append(f"- stopping rule: {metrics['convergence_rule']}; "
+                     + (f"met at step {at}" if at is not None else "NOT met (stopped by the time limit)"))
     if data:
         lines += [
             "",
@@ -54,6 +61,11 @@ def model_card(run: Path, ckpt: dict, model, data: dict | None, metrics: dict, e
     if evaluation:
         lines += ["", "## Evaluation (held-out runs)", "", evaluation.strip()]
     return "\n".join(lines) + "\n"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    with atomic_write(path, "wb") as f:
+        f.write(data)
 
 
 def merge_manifests(folders: list[Path]) -> dict | None:
@@ -88,6 +100,8 @@ def main(argv=None) -> int:
         save_checkpoint(out, model, model.config, step=ckpt.get("step", 0), half=True,
                         extra={"metrics": metrics, "data_scenes": (data or {}).get("scenes", [])})
         atomic_write_text(out.parent / "MODEL_CARD.md", model_card(run, ckpt, model, data, metrics, evaluation))
+        if (run / "loss.png").exists():
+            atomic_write_bytes(out.parent / "loss.png", (run / "loss.png").read_bytes())
     except (UserError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
