@@ -2,12 +2,16 @@
 # The CUDA checks this code still owes (issues 11-13), in one command of about 6 minutes on an H100:
 # CUDA tests of the step graph, fused multigrid, foam in solids, re-run and resume; the paper-scale
 # targets (frames, MG, P2G, Newton); the writer figure; the re-run timing. OUT=folder for the results.
+# ONLY_TESTS=1: the tests alone; NO_TESTS=1: all but the tests; NO_MG=1: without the multigrid sweep.
 OUT="${OUT:-results/gpu_verify}"; mkdir -p "$OUT"; export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; df -h /dev/shm | tail -1
 T0=$(date +%s); L="$OUT"/log.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
-timeout 95 python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py > "$OUT"/tests.txt 2>&1; el tests $?
+if [ -z "$NO_TESTS" ]; then
+timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
+fi
+[ -n "$ONLY_TESTS" ] && exit 0
 timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?
 timeout 45 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 10 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?
 rm -rf /tmp/tb /tmp/tb2
@@ -20,5 +24,5 @@ for k in ("/tmp/tb", "/tmp/tb2"):
     w = [r["wall_ms"] for r in recs[3:]]
     print(k, "frames", len(recs), "median wall_ms/frame", statistics.median(w), "foam last", recs[-1].get("foam", {}).get("foam_count"))
 PY
-timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?
+[ -z "$NO_MG" ] && timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?
 grep -v "^\s*$" $L | grep -v "it/s\]\|frame/s\]" | tail -80

@@ -9,7 +9,7 @@ mkdir -p "$OUT" "$RUNS"; export PYTHONUNBUFFERED=1
 T0=$(date +%s); L="$OUT"/log14.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a "$L"; }
 DIRS=$(ls -d "$DATA"/r* | grep -v log); DEV=cuda; EV=(--frames 30 --repeats 20 --set domain.resolution=80)
-COMMON=(--batch 16 --lr-every 400 --lr-gamma 0.75 --val-every 200 --val-patches 256 --steps 100000 --until-flat 0.02)
+COMMON=(--batch 16 --lr-every 300 --lr-gamma 0.7 --val-every 150 --val-patches 256 --steps 100000 --until-flat 0.02)
 if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr-every 20 --lr-gamma 0.75 --val-every 10 --val-patches 4 --steps 60 --until-flat 0.02 --workers 0)
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
 W=(0.001 0.005 0.02); NAMES=(w001 w005 w02)
@@ -23,7 +23,7 @@ wait; el train 0
 for r in w001 w005 w02 dncnn; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
 for s in training/heldout/*.yaml; do
   n=$(basename $s .yaml)
-  timeout 200 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/w005/best.pt" --variant w001="$RUNS/w001/best.pt" \
+  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/w005/best.pt" --variant w001="$RUNS/w001/best.pt" \
     --variant w02="$RUNS/w02/best.pt" --dncnn "$RUNS/dncnn/best.pt" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
 done
 wait; el eval 0
