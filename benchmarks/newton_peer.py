@@ -71,12 +71,13 @@ def ours_scene(dx: float, cfl: float):
     from foam_warp.scene.schema import Scene
 
     cells = [max(4, round(n / dx)) for n in TANK]
+    upper = [c * dx for c in cells]  # the tank rounded to whole cells; the column clipped to it
     return Scene.model_validate({
         "name": "newton_dam_break",
         "time": {"dt": 1.0 / FPS, "fps": FPS, "frames": 60, "cfl": cfl},
-        "domain": {"lower": [0, 0, 0], "upper": [c * dx for c in cells], "resolution": max(cells)},
+        "domain": {"lower": [0, 0, 0], "upper": upper, "resolution": max(cells)},
         "fluid": {"transfer": "flip", "flip_ratio": 0.97, "particles_per_cell": 8, "gravity": [0.0, -GRAVITY, 0.0],
-                  "blocks": [{"shape": "box", "lower": [0, 0, 0], "upper": list(COLUMN)}]},
+                  "blocks": [{"shape": "box", "lower": [0, 0, 0], "upper": [min(c, u) for c, u in zip(COLUMN, upper)]}]},
         "pressure": {"preconditioner": "mg", "tolerance": 1e-4, "max_iterations": 200},
     })
 

@@ -165,17 +165,44 @@ def bin_kernel(
     ny: int,
     nz: int,
     sort_key: wp.array[wp.int32],
-    sort_index: wp.array[wp.int32],
     cell_count: wp.array[wp.int32],
 ):
+    """Cell of each live particle (``sort_key[p]``) and its arrival slot in that cell
+    (``sort_key[capacity + p]``, in whatever order the atomics ran)."""
     p = wp.tid()
-    key = nx * ny * nz  # dead slots sort after every cell
     if p < particle_count[0]:
         c = cell_of(lower, dx, particle_x[p], nx, ny, nz)
         key = (c[0] * ny + c[1]) * nz + c[2]
-        wp.atomic_add(cell_count, key, 1)
-    sort_key[p] = key
-    sort_index[p] = p
+        sort_key[p] = key
+        sort_key[particle_x.shape[0] + p] = wp.atomic_add(cell_count, key, 1)
+
+
+@wp.kernel
+def place_kernel(
+    sort_key: wp.array[wp.int32],
+    cell_start: wp.array[wp.int32],
+    particle_count: wp.array[wp.int32],
+    capacity: int,
+    sort_index: wp.array[wp.int32],
+):
+    p = wp.tid()
+    if p < particle_count[0]:
+        sort_index[cell_start[sort_key[p]] + sort_key[capacity + p]] = p
+
+
+@wp.kernel
+def order_cells_kernel(cell_start: wp.array[wp.int32], sort_index: wp.array[wp.int32]):
+    """Insertion sort of each cell's particle indices: a stable order whatever the atomics did."""
+    c = wp.tid()
+    begin = cell_start[c]
+    end = cell_start[c + 1]
+    for i in range(begin + 1, end):
+        v = sort_index[i]
+        j = i - 1
+        while j >= begin and sort_index[j] > v:
+            sort_index[j + 1] = sort_index[j]
+            j -= 1
+        sort_index[j + 1] = v
 
 
 @wp.kernel
@@ -201,12 +228,20 @@ def gather_sorted_kernel(
 
 
 def sort_by_cell(particle_x, particle_v, particle_affine, particle_count, lower, dx: float, shape, apic: bool,
-                 sort_key, sort_index, cell_count, cell_start, sorted_x, sorted_v, sorted_affine):
+                 sort_key, sort_index, cell_count, cell_start, sorted_x, sorted_v, sorted_affine, scan_temp=None):
     """Bins the live particles by cell and copies them in cell order (stable: by index within a cell).
 
-    ``sort_key``, ``sort_index``: int32, twice the capacity (radix sort scratch); ``cell_count``,
-    ``cell_start``: int32, cells + 1; afterwards the particles of flat cell c are
-    ``sorted_*[cell_start[c]:cell_start[c + 1]]``. ``sorted_affine`` is written only with ``apic``."""
+    A counting sort: the cell and arrival slot of every particle, an exclusive scan of the cell
+    counts, each particle placed at its cell's start plus its slot, then each cell's indices put
+    in ascending order (cells hold a handful of particles), so the order is the stable one and
+    the same run after run. Nothing here allocates memory (``scan_temp``: the scan's scratch,
+    ``wp.utils.array_scan_temp_storage_size`` bytes, None on the CPU), so it can run inside a
+    conditional CUDA graph node (the substep loop).
+
+    ``sort_key``: int32, twice the capacity (cells, then slots); ``sort_index``: int32, at least
+    the capacity; ``cell_count``, ``cell_start``: int32, cells + 1; afterwards the particles of
+    flat cell c are ``sorted_*[cell_start[c]:cell_start[c + 1]]``. ``sorted_affine`` is written
+    only with ``apic``."""
     device = particle_x.device
     nx, ny, nz = (int(n) for n in shape)
     capacity = int(particle_x.shape[0])
@@ -216,9 +251,11 @@ def sort_by_cell(particle_x, particle_v, particle_affine, particle_count, lower,
         cell_start.zero_()
         return
     wp.launch(bin_kernel, dim=capacity, inputs=[particle_x, particle_count, wp.vec3(*lower), float(dx), nx, ny, nz],
-              outputs=[sort_key, sort_index, cell_count], device=device)
-    wp.utils.array_scan(cell_count, cell_start, inclusive=False)
-    wp.utils.radix_sort_pairs(sort_key, sort_index, capacity, 0, max(1, cells.bit_length()))
+              outputs=[sort_key, cell_count], device=device)
+    wp.utils.array_scan(cell_count, cell_start, inclusive=False, temp_storage=scan_temp)
+    wp.launch(place_kernel, dim=capacity, inputs=[sort_key, cell_start, particle_count, capacity],
+              outputs=[sort_index], device=device)
+    wp.launch(order_cells_kernel, dim=cells, inputs=[cell_start], outputs=[sort_index], device=device)
     wp.launch(gather_sorted_kernel, dim=capacity, inputs=[sort_index, particle_count, int(apic), particle_x, particle_v,
                                                           particle_affine],
               outputs=[sorted_x, sorted_v, sorted_affine], device=device)

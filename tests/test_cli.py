@@ -1,6 +1,5 @@
 """The command line: user errors exit with code 2 and a one-line message, never a traceback."""
 import importlib.util
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +8,7 @@ import pytest
 import warp as wp
 
 from foam_warp import run
+from child_env import child_env
 from tiny_scenes import TINY
 
 SCENES = Path(__file__).parents[1] / "scenes"
@@ -19,9 +19,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def cli(*args, cwd):
     """The command line as a real process, importing foam_warp from this checkout."""
-    env = {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=600, env=env)
+                          capture_output=True, text=True, timeout=600, env=child_env())
 
 
 def assert_user_error(result, *words):

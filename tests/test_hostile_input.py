@@ -15,6 +15,7 @@ import torch
 from foam_warp import run
 from foam_warp.scene.loader import load_scene
 from foam_warp.scene.yaml_reader import MAX_DEPTH, MAX_SCENE_BYTES
+from child_env import child_env
 from tiny_scenes import TINY
 
 ALIAS_BOMB = "mystery:\n  a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
@@ -115,8 +116,7 @@ def test_memory_check_counts_the_maps(tmp_path, monkeypatch, capsys):
 
 def _cli(folder, *args):
     return subprocess.run([sys.executable, "-m", "foam_warp.run", *args], cwd=folder, capture_output=True, text=True,
-                          timeout=120, env={**os.environ, "PYTHONWARNINGS": "ignore",
-                                            "PYTHONPATH": str(Path(__file__).parents[1])})
+                          timeout=120, env=child_env())
 
 
 @pytest.mark.parametrize("case", ["deep_nesting", "alias_bomb"])
@@ -173,8 +173,7 @@ print(has_cached_binary(module, wp.get_device("cpu")))
 def test_cold_kernel_cache_is_detected(tmp_path):
     """An empty Warp kernel cache is cold; a module Warp compiled is found under the name checked."""
     result = subprocess.run([sys.executable, "-c", COLD_CACHE_PROBE], capture_output=True, text=True, timeout=300,
-                            env={**os.environ, "WARP_CACHE_PATH": str(tmp_path / "cache"),
-                                 "PYTHONPATH": str(Path(__file__).parents[1])})
+                            env=child_env(WARP_CACHE_PATH=str(tmp_path / "cache")))
     assert result.returncode == 0, result.stderr
     answers = [line for line in result.stdout.splitlines() if line in ("True", "False")]
     assert answers == ["True", "False", "True"], result.stdout

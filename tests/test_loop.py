@@ -2,7 +2,6 @@
 resumed runs, the blow-up guard and --overwrite."""
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import pytest
 
 pxr = pytest.importorskip("pxr")
 from pxr import Sdf  # noqa: E402
+from child_env import child_env  # noqa: E402
 from tiny_scenes import TANK  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,7 +23,7 @@ SMALL = ["--device", "cpu", "--set", "domain.resolution=12", "--set", "screen.re
 
 
 def env():
-    return {**os.environ, "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(REPO)}
+    return child_env()
 
 
 def cli(*args, cwd):

@@ -87,17 +87,19 @@ def test_map_denoiser_carries_the_previous_frame_and_resets_at_cuts(device):
         outs.append((maps.accel_f.numpy().copy(), maps.depth_f.numpy().copy()))
     assert den.temporal.valid.numpy()[0] == 1.0
     np.testing.assert_array_equal(den.temporal.prev_D.numpy(), outs[-1][0])
-    # The reference: frame 2 denoised on the output of frame 1, frame 0 with no previous frame.
+    # The reference: frame 2 denoised on the output of frame 1, frame 0 with no previous frame
+    # (computed on the CPU: cuDNN's float32 convolutions use TF32, about 1e-3 relative).
+    tol = dict(rtol=1e-4, atol=1e-5) if device == "cpu" else dict(rtol=3e-3, atol=2e-3)
     with torch.no_grad():
         first = denoise_arrays(model, *frames[0])
         second = denoise_arrays(model, *frames[1], prev=(*first, torch.ones(())))
-    np.testing.assert_allclose(outs[0][0], first[0].numpy(), rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(outs[1][0], second[0].numpy(), rtol=1e-4, atol=1e-5)
-    assert not np.allclose(outs[1][0], denoise_arrays(model, *frames[1])[0].detach().numpy(), atol=1e-5)
+    np.testing.assert_allclose(outs[0][0], first[0].numpy(), **tol)
+    np.testing.assert_allclose(outs[1][0], second[0].numpy(), **tol)
+    assert not np.allclose(outs[1][0], denoise_arrays(model, *frames[1])[0].detach().numpy(), **tol)
     # A cut (another camera) denoises like a first frame.
     maps = _Maps(*frames[0], device)
     den(maps, _Camera(shift=0.1))
-    np.testing.assert_allclose(maps.accel_f.numpy(), outs[0][0], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(maps.accel_f.numpy(), outs[0][0], **tol)
     den.reset()
     assert den.temporal.valid.numpy()[0] == 0.0
 

@@ -11,6 +11,15 @@ import warp as wp
 from .grid import Grid
 
 
+def _scan_temp(count: int, device):
+    """The exclusive scan's scratch, allocated once (no allocation inside the step's graph)."""
+    device = wp.get_device(device)
+    if not device.is_cuda:
+        return None
+    size = wp.utils.array_scan_temp_storage_size(count, wp.int32, device=device)
+    return wp.empty(max(size, 1), dtype=wp.uint8, device=device)
+
+
 @dataclass
 class WaterState:
     """FLIP particles. ``capacity`` slots are allocated; live particles are ``[0, particle_count[0])``.
@@ -77,7 +86,8 @@ class TransferState:
     - ``face_*_tmp``, ``face_*_valid_a``, ``face_*_valid_b``: extrapolation ping-pong buffers
       (velocity m/s; int32 masks, 1 where a face holds a velocity)
     - ``particle_dv_sum``: (capacity,) vec3, the velocity change summed over a step's substeps, m/s
-    - ``sort_key``, ``sort_index``: (2 capacity,) int32, the cell-sort's radix scratch (``kernels/p2g.py``)
+    - ``sort_key`` (2 capacity,), ``sort_index`` (capacity,): int32, the cell sort's cells and slots, and the
+      particle indices in cell order (``kernels/p2g.py``); ``scan_temp``: the scan's scratch on CUDA (None on the CPU)
     - ``cell_count``, ``cell_start``: (cells + 1,) int32, particles per cell and their start in cell order
     - ``sorted_x``, ``sorted_v``, ``sorted_affine``: (capacity,) the particles' x, v, C in cell order
     """
@@ -102,6 +112,7 @@ class TransferState:
     sort_index: wp.array
     cell_count: wp.array
     cell_start: wp.array
+    scan_temp: wp.array | None
     sorted_x: wp.array
     sorted_v: wp.array
     sorted_affine: wp.array
@@ -118,9 +129,10 @@ class TransferState:
             **arrays,
             particle_dv_sum=wp.zeros(capacity, dtype=wp.vec3, device=device),
             sort_key=wp.zeros(2 * capacity, dtype=wp.int32, device=device),
-            sort_index=wp.zeros(2 * capacity, dtype=wp.int32, device=device),
+            sort_index=wp.zeros(capacity, dtype=wp.int32, device=device),
             cell_count=wp.zeros(grid.cell_count + 1, dtype=wp.int32, device=device),
             cell_start=wp.zeros(grid.cell_count + 1, dtype=wp.int32, device=device),
+            scan_temp=_scan_temp(grid.cell_count + 1, device),
             sorted_x=wp.zeros(capacity, dtype=wp.vec3, device=device),
             sorted_v=wp.zeros(capacity, dtype=wp.vec3, device=device),
             sorted_affine=wp.zeros(capacity, dtype=wp.mat33, device=device),

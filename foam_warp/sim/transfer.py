@@ -5,7 +5,7 @@ foam's rebuilt fields (foam_warp/foam/water.py) both call these, so they build a
 
 ``kernels/p2g.py`` describes both. The CPU keeps the serial atomic scatter: it is deterministic
 there and the gather's re-reading of neighbour cells would cost the one-thread CPU kernels several
-times the scatter. On CUDA the sort (histogram, scan, radix sort, copy in cell order) and the
+times the scatter. On CUDA the sort (histogram, scan, counting sort, copy in cell order) and the
 atomic-free gather run every substep, so a shuffled particle order costs the same as a sorted
 one except for the sort's copy. Both give the same face velocities up to float rounding.
 """
@@ -40,7 +40,7 @@ def particles_to_grid(grid: Grid, water: WaterState, fields: GridState, scratch:
     elif method == "gather":
         p2g.sort_by_cell(
             w.particle_x, w.particle_v, w.particle_affine, w.particle_count, grid.lower, grid.dx, grid.shape, apic,
-            s.sort_key, s.sort_index, s.cell_count, s.cell_start, s.sorted_x, s.sorted_v, s.sorted_affine,
+            s.sort_key, s.sort_index, s.cell_count, s.cell_start, s.sorted_x, s.sorted_v, s.sorted_affine, s.scan_temp,
         )
         p2g.p2g_gather(
             s.sorted_x, s.sorted_v, s.sorted_affine, s.cell_start, grid.shape, grid.lower, grid.dx, apic,
