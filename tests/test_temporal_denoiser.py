@@ -3,23 +3,15 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from foam_warp.denoise.checkpoint import save_checkpoint
 from foam_warp.denoise.infer import MapDenoiser, denoise_arrays
 from foam_warp.denoise.model import build_model, count_parameters, network_config, normalize_maps
+from test_denoise import _maps
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _maps(h, w, seed=0, coverage=0.7):
-    g = torch.Generator().manual_seed(seed)
-    M = (torch.rand(h, w, generator=g) < coverage).float()
-    D = torch.where(M > 0, torch.rand(h, w, generator=g) * 3.0, 0.0)
-    Z = torch.where(M > 0, 2.0 + 0.5 * torch.rand(h, w, generator=g), math.inf)
-    return D, Z, M
 
 
 def _temporal_model(seed=1, scale=0.05):
