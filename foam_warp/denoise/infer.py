@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
+from typing import Any
 
 import torch
 from torch import nn
@@ -58,9 +59,9 @@ def denoise_arrays(model: ResidualNet, D: torch.Tensor, Z: torch.Tensor, M: torc
 class TemporalState:
     """What a temporal network keeps between frames: the last refined maps, shape (Ny, Nx)."""
 
-    prev_D: "wp.array"  # D* of the previous frame
-    prev_Z: "wp.array"  # Z* of the previous frame (+inf where uncovered)
-    valid: "wp.array"   # (1,) float32: 1 once a frame was denoised since the last reset
+    prev_D: Any  # wp.array: D* of the previous frame
+    prev_Z: Any  # wp.array: Z* of the previous frame (+inf where uncovered)
+    valid: Any   # wp.array (1,) float32: 1 once a frame was denoised since the last reset
 
     @classmethod
     def zeros(cls, shape, device) -> "TemporalState":
