@@ -186,9 +186,9 @@ def test_temporal_training_cli_stops_when_flat(tmp_path):
     out = tmp_path / "run"
     rc = main(["--data", str(data), "--out", str(out), "--preset", "fast", "--temporal", "--steps", "400",
                "--batch", "2", "--patch", "32", "--val-every", "5", "--val-patches", "4", "--lr", "1e-9",
-               "--until-flat", "0.02", "--no-progress", "--workers", "0"])
+               "--until-flat", "0.02", "--min-steps", "40", "--no-progress", "--workers", "0"])
     import json
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert rc == 0 and metrics["temporal"] and metrics["converged_at_step"] is not None
-    assert metrics["steps"] < 400      # a learning rate of 1e-9 leaves the loss flat: it stopped early
+    assert 40 <= metrics["converged_at_step"] == metrics["steps"] < 400   # flat at once, but not before step 40

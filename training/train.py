@@ -19,8 +19,8 @@ for the frame before, gradients through the whole window; the loss adds ``--temp
 times the mean squared frame-to-frame change of the refined maps (the flicker of Fig 25).
 
 ``--until-flat F`` stops once the validation loss has been flat over the last fifth of the steps
-(max / min - 1 <= F over the validations there, at least 4 of them), the convergence rule of
-the shipped weights; ``metrics.json`` and the checkpoints record whether and where it held.
+(max / min - 1 <= F over the validations there, at least 4 of them; not before ``--min-steps``),
+the convergence rule of the shipped weights; ``metrics.json`` records whether and where it held.
 
 Under torchrun (WORLD_SIZE > 1) it runs DistributedDataParallel: NCCL on CUDA (device
 cuda:LOCAL_RANK), gloo on CPU, a DistributedSampler over the patches, rank 0 writing every file.
@@ -86,6 +86,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="weight of the frame-to-frame change in the loss (temporal networks)")
     p.add_argument("--until-flat", type=float, default=None, metavar="F",
                    help="stop when the validation loss varied by at most F (e.g. 0.02) over the last fifth of the steps")
+    p.add_argument("--min-steps", type=int, default=0,
+                   help="--until-flat applies from this step on (a decaying learning rate flattens the loss early)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
@@ -296,7 +298,8 @@ def _train(args, ctx: _Dist) -> dict:
     val_loss = history[-1]["val_loss"] if history else math.inf
     deadline = time.perf_counter() + 60.0 * args.time_limit if args.time_limit else None
     stopped_early = False
-    converged_at = start_step if args.until_flat and flat_since(history, args.until_flat) else None
+    converged_at = (start_step if args.until_flat and start_step >= args.min_steps
+                    and flat_since(history, args.until_flat) else None)
     stopped_early = converged_at is not None
     while step < args.steps and not stopped_early:
         train_set.set_epoch(step)  # unique per data pass, also after a resume
@@ -335,7 +338,7 @@ def _train(args, ctx: _Dist) -> dict:
                 val_loss = _validate(net, config, val_loader, ctx, amp, tw)
                 history.append({"step": step, "train_loss": train_loss, "val_loss": val_loss,
                                 "lr": optimizer.param_groups[0]["lr"]})
-                if args.until_flat is not None and converged_at is None:
+                if args.until_flat is not None and converged_at is None and step >= args.min_steps:
                     converged_at = step if flat_since(history, args.until_flat) else None
                     stopped_early = stopped_early or converged_at is not None
                 bar.set_postfix(train=f"{train_loss:.4g}", val=f"{val_loss:.4g}")

@@ -1,37 +1,38 @@
 #!/bin/bash
 # Issue 14, step 2 of 2 on the GPU machine (after training/gpu/data.sh): train the fast temporal
 # network at three flicker weights and the DnCNN baseline at once on the one GPU, each until its
-# validation loss is flat (2% over the last fifth of the steps) or MINUTES pass; then evaluate all
+# validation loss is flat (2% over the last fifth of the steps, from MIN_STEPS on) or MINUTES pass
+# (a later call resumes: RESUME=1 adds --resume); then evaluate all
 # on the three held-out scenes (one process per scene) and time every preset. OUT=results folder.
 # SMALL=1: a CPU smoke test of this script. PHASE=train or PHASE=eval: that half only (default both).
-DATA="${DATA:-/tmp/d14}"; RUNS="${RUNS:-/tmp/r14}"; OUT="${OUT:-results/issue14}"; MINUTES="${MINUTES:-5.5}"
+DATA="${DATA:-/tmp/d14}"; RUNS="${RUNS:-/tmp/r14}"; OUT="${OUT:-results/issue14}"; MINUTES="${MINUTES:-8}"
 mkdir -p "$OUT" "$RUNS"; export PYTHONUNBUFFERED=1
 T0=$(date +%s); L="$OUT"/log14.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a "$L"; }
 DIRS=$(ls -d "$DATA"/r* | grep -v log); DEV=cuda; EV=(--frames 30 --repeats 20 --set domain.resolution=80)
-COMMON=(--batch 16 --lr-every 300 --lr-gamma 0.7 --val-every 150 --val-patches 256 --steps 100000 --until-flat 0.02)
+COMMON=(--batch 16 --lr-every 1500 --lr-gamma 0.8 --val-every 250 --val-patches 256 --steps 100000 --until-flat 0.02 --min-steps ${MIN_STEPS:-15000})
 if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr-every 20 --lr-gamma 0.75 --val-every 10 --val-patches 4 --steps 60 --until-flat 0.02 --workers 0)
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
-W=(0.001 0.005 0.02); NAMES=(w001 w005 w02)
+W=(0.02 0.05 0.1); NAMES=(w02 w05 w1)
 if [ "${PHASE:-train}" = train ] || [ -z "$PHASE" ]; then
 for i in 0 1 2; do
   python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset fast --temporal \
-    --temporal-weight ${W[$i]} --lr 5e-4 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress > "$RUNS/${NAMES[$i]}.log" 2>&1 &
+    --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
 done
 python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
-  --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress > "$RUNS/dncnn.log" 2>&1 &
+  --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/dncnn.log" 2>&1 &
 wait; el train 0
-for r in w001 w005 w02 dncnn; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
-tar -cf "$OUT"/runs_best.tar -C "$RUNS" --exclude=last.pt w001 w005 w02 dncnn w001.log w005.log w02.log dncnn.log
-tar -cf "$OUT"/runs_last.tar -C "$RUNS" w001/last.pt w005/last.pt w02/last.pt
+for r in w02 w05 w1 dncnn; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
+tar -cf "$OUT"/runs_best.tar -C "$RUNS" --exclude=last.pt w02 w05 w1 dncnn w02.log w05.log w1.log dncnn.log
+tar -cf "$OUT"/runs_last.tar -C "$RUNS" w02/last.pt w05/last.pt w1/last.pt
 cp "$RUNS"/dncnn/last.pt "$OUT"/dncnn_last.pt 2>/dev/null
 tar -czf "$OUT"/data_manifests.tar.gz -C "$DATA" $(cd "$DATA" && ls -d r*/manifest.json gen_*.log 2>/dev/null)
 fi
 [ "$PHASE" = train ] && exit 0
 for s in training/heldout/*.yaml; do
   n=$(basename $s .yaml)
-  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/w005/best.pt" --variant w001="$RUNS/w001/best.pt" \
-    --variant w02="$RUNS/w02/best.pt" --dncnn "$RUNS/dncnn/best.pt" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
+  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/w05/best.pt" --variant w02="$RUNS/w02/best.pt" \
+    --variant w1="$RUNS/w1/best.pt" --dncnn "$RUNS/dncnn/best.pt" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
 done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
