@@ -7,6 +7,8 @@ threads, x and rhs of all those levels in shared memory, with a block barrier
 same per-cell functions as the launch-per-pass kernels, so it computes the same numbers. The
 module's block size is fixed (``set_module_options``) so that graph capture finds it loaded.
 """
+from typing import Any
+
 import warp as wp
 
 from .multigrid import (colour_cell, first_value, prolong_smooth_value, restricted_residual,
@@ -19,6 +21,29 @@ BLOCK_CELLS = 8192
 BLOCK_DIM = 512
 wp.set_module_options({"block_dim": BLOCK_DIM, "max_unroll": 1})
 _BLOCK_CELLS = wp.constant(BLOCK_CELLS)
+
+
+@wp.func
+def block_sweep_cell(t: int, m: int, half: int, nx: int, ny: int, nz: int, color: int, o: int,
+                     diag: wp.array[wp.uint8], B: Any, X: Any, prolong: int, co: int, cnx: int, cny: int, cnz: int):
+    """(c, value, ok) of thread item t of a half-sweep of ``color`` over the level at offset o:
+    the Gauss-Seidel value of its cell, with the coarse correction of the level at co first when
+    ``prolong``; ok is False where t names no fluid cell of this colour."""
+    if t >= m:
+        return int(0), float(0.0), False
+    kk = t % half
+    j = (t / half) % ny
+    i = t / (half * ny)
+    k = colour_cell(i, j, kk, color)
+    if k >= nz:
+        return int(0), float(0.0), False
+    c = o + flat_index(i, j, k, ny, nz)
+    d = int(diag[c])
+    if d == 0:
+        return c, float(0.0), False
+    if prolong != 0:
+        return c, prolong_smooth_value(X, co, cnx, cny, cnz, d, diag, B, X, c, i, j, k, nx, ny, nz), True
+    return c, smooth_value(d, B, X, c, i, j, k, nx, ny, nz), True
 
 
 @wp.kernel
@@ -78,21 +103,7 @@ def block_vcycle_kernel(
             if l == last and h >= 2 * (coarse_sweeps - 1):
                 color = 1 - color  # the backward sweeps: black, red
             for base in range(0, m, bd):
-                t = base + lane
-                ok = False
-                v = float(0.0)
-                c = int(0)
-                if t < m:
-                    kk = t % half
-                    j = (t / half) % ny
-                    i = t / (half * ny)
-                    k = colour_cell(i, j, kk, color)
-                    if k < nz:
-                        c = o + flat_index(i, j, k, ny, nz)
-                        d = int(diag[c])
-                        if d != 0:
-                            v = smooth_value(d, B, X, c, i, j, k, nx, ny, nz)
-                            ok = True
+                c, v, ok = block_sweep_cell(base + lane, m, half, nx, ny, nz, color, o, diag, B, X, 0, 0, 0, 0, 0)
                 wp.tile_scatter_masked(X, c, v, ok)
         if l < last:
             cnx = meta[l + 1, 0]
@@ -126,25 +137,10 @@ def block_vcycle_kernel(
         m = nx * ny * half
         for h in range(2 * sweeps):
             color = 1 - (h & 1)
+            prolong = int(h == 0)
             for base in range(0, m, bd):
-                t = base + lane
-                ok = False
-                v = float(0.0)
-                c = int(0)
-                if t < m:
-                    kk = t % half
-                    j = (t / half) % ny
-                    i = t / (half * ny)
-                    k = colour_cell(i, j, kk, color)
-                    if k < nz:
-                        c = o + flat_index(i, j, k, ny, nz)
-                        d = int(diag[c])
-                        if d != 0:
-                            if h == 0:
-                                v = prolong_smooth_value(X, co, cnx, cny, cnz, d, diag, B, X, c, i, j, k, nx, ny, nz)
-                            else:
-                                v = smooth_value(d, B, X, c, i, j, k, nx, ny, nz)
-                            ok = True
+                c, v, ok = block_sweep_cell(base + lane, m, half, nx, ny, nz, color, o, diag, B, X, prolong,
+                                            co, cnx, cny, cnz)
                 wp.tile_scatter_masked(X, c, v, ok)
     for base in range(0, n0, bd):
         c = base + lane

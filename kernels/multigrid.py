@@ -175,6 +175,22 @@ def colour_cell(i: int, j: int, kk: int, color: int):
 
 
 @wp.func
+def active_colour_cell(i: int, j: int, kk: int, color: int, ny: int, nz: int, rows: wp.array[wp.uint8],
+                       diag: wp.array[wp.uint8], offset: int):
+    """(k, c, d) of the cell of ``color`` in pair kk of row (i, j): its k, its flat index plus
+    ``offset`` and its diagonal; d = 0 when the cell lies past nz, its row holds no active cell
+    (``rows``; a zero-length array: no row mask) or it is not a fluid cell."""
+    k = colour_cell(i, j, kk, color)
+    if k >= nz:
+        return k, int(0), int(0)
+    if rows.shape[0] > 0:
+        if rows[i * ny + j] == wp.uint8(0):
+            return k, int(0), int(0)
+    c = offset + flat_index(i, j, k, ny, nz)
+    return k, c, int(diag[c])
+
+
+@wp.func
 def smooth_value(d: int, rhs: Any, x: Any, c: int, i: int, j: int, k: int, nx: int, ny: int, nz: int):
     """Gauss-Seidel update of active cell c (diagonal d) from its neighbours."""
     return (rhs[c] + zeroed_neighbour_sum(x, c, i, j, k, nx, ny, nz)) / float(d)
@@ -192,11 +208,7 @@ def smooth_kernel(
     x: wp.array[float],
 ):
     i, j, kk = wp.tid()
-    k = colour_cell(i, j, kk, color)
-    if k >= nz or rows[i * ny + j] == wp.uint8(0):
-        return
-    c = flat_index(i, j, k, ny, nz)
-    d = int(diag[c])
+    k, c, d = active_colour_cell(i, j, kk, color, ny, nz, rows, diag, 0)
     if d == 0:
         return
     x[c] = smooth_value(d, rhs, x, c, i, j, k, nx, ny, nz)
@@ -370,11 +382,7 @@ def prolong_smooth_kernel(
     x: wp.array[float],
 ):
     i, j, kk = wp.tid()
-    k = colour_cell(i, j, kk, 1)
-    if k >= nz or rows[i * ny + j] == wp.uint8(0):
-        return
-    c = flat_index(i, j, k, ny, nz)
-    d = int(diag[c])
+    k, c, d = active_colour_cell(i, j, kk, 1, ny, nz, rows, diag, 0)
     if d == 0:
         return
     x[c] = prolong_smooth_value(coarse_x, 0, cnx, cny, cnz, d, diag, rhs, x, c, i, j, k, nx, ny, nz)

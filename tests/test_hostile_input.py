@@ -102,12 +102,13 @@ def test_oversized_scene_file_is_refused_unread(tmp_path, monkeypatch, capsys):
 
 
 def test_memory_check_counts_the_maps(tmp_path, monkeypatch, capsys):
-    from foam_warp.device import available_memory, estimate_memory
+    """8192x8192 maps do not fit a machine with half the memory they need (whatever this one has)."""
+    import foam_warp.device as device_module
 
     _setup(tmp_path, "")
     overrides = ["screen.resolution=[8192, 8192]", "denoiser.kind=network"]
-    if estimate_memory(load_scene(tmp_path / "tiny.yaml", overrides)).total < (available_memory("cpu") or 0):
-        pytest.skip("this machine has the memory for 8192x8192 maps")
+    need = device_module.estimate_memory(load_scene(tmp_path / "tiny.yaml", overrides)).total
+    monkeypatch.setattr(device_module, "available_memory", lambda device: need // 2)
     monkeypatch.chdir(tmp_path)
     code = run.main(["tiny.yaml", "--device", "cpu", *(a for o in overrides for a in ("--set", o))])
     err = capsys.readouterr().err
