@@ -188,6 +188,12 @@ def test_block_vcycle_matches_the_launched_levels(device):
     assert np.all(out[True][0][~active] == 0.0)
 
 
+def random_faces(rng, shape):
+    """Random float32 face values of the three staggered axes of a grid of ``shape`` cells."""
+    return [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
+            for a in range(3)]
+
+
 @pytest.mark.parametrize("preconditioner", ["jacobi", "mg"])
 def test_fused_cg_follows_the_textbook_recurrence(device, preconditioner):
     """Iterations, final residual and solution of the fused CG against a float64 NumPy PCG with the
@@ -195,8 +201,7 @@ def test_fused_cg_follows_the_textbook_recurrence(device, preconditioner):
     rng = np.random.default_rng(16)
     shape = (10, 9, 8)
     ct = tank_with_obstacle(shape)
-    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
-             for a in range(3)]
+    faces = random_faces(rng, shape)
     config = SimpleNamespace(preconditioner=preconditioner, tolerance=1e-5, max_iterations=200)
     solver = PressureSolver(Grid((0.0, 0.0, 0.0), 0.1, shape), config, device)
     arrays = [wp.array(a, device=device) for a in (ct, *faces)]
@@ -240,8 +245,7 @@ def test_projection_is_bitwise_repeatable(device, preconditioner):
     rng = np.random.default_rng(17)
     shape = (20, 18, 16)
     ct = tank_with_obstacle(shape)
-    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
-             for a in range(3)]
+    faces = random_faces(rng, shape)
     config = SimpleNamespace(preconditioner=preconditioner, tolerance=1e-5, max_iterations=300)
     solver = PressureSolver(Grid((0.0, 0.0, 0.0), 0.05, shape), config, device)
     ct_wp = wp.array(ct, device=device)
@@ -264,8 +268,7 @@ def test_a_solve_does_not_depend_on_the_previous_cell_types(device, block_levels
     first = tank_with_obstacle(shape)
     first[:, : shape[1] - 3, :] = FLUID  # fuller: cells active now, inactive in the second solve
     second = tank_with_obstacle(shape)
-    faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
-             for a in range(3)]
+    faces = random_faces(rng, shape)
     config = SimpleNamespace(preconditioner="mg", tolerance=1e-5, max_iterations=300)
     grid = Grid((0.0, 0.0, 0.0), 0.05, shape)
     reused = PressureSolver(grid, config, device, block_levels=block_levels)
@@ -301,11 +304,11 @@ wp.config.quiet = True
 wp.config.enable_cpu_blocks = sys.argv[1] == "1"
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.pressure import PressureSolver
+from tests.test_multigrid_fused import random_faces
 from tests.test_pressure import tank_with_obstacle
 shape = (30, 26, 22)
 rng = np.random.default_rng(3)
-faces = [rng.standard_normal((shape[0] + (a == 0), shape[1] + (a == 1), shape[2] + (a == 2))).astype(np.float32)
-         for a in range(3)]
+faces = random_faces(rng, shape)
 for pc in ("mg", "jacobi"):
     s = PressureSolver(Grid((0, 0, 0), 0.05, shape), SimpleNamespace(preconditioner=pc, tolerance=1e-5,
                        max_iterations=300), "cpu")
