@@ -125,8 +125,8 @@ def test_variant_errors_exit_2_without_traceback(tmp_path, capsys, variant, msg)
 
 
 def test_run_method_leaves_the_methods_maps_in_place(monkeypatch):
-    """The adaptive target is computed in the maps' filtered arrays; the next frame must find the
-    method's own D*, Z* there again (a temporal denoiser reads its previous output)."""
+    """The adaptive target is computed beside the run's maps; the next frame must find the
+    method's own D*, Z* in the maps' filtered arrays."""
     import warp as wp
     from types import SimpleNamespace
 
@@ -138,9 +138,10 @@ def test_run_method_leaves_the_methods_maps_in_place(monkeypatch):
             self.maps = SimpleNamespace(mask=z(), accel=z(), depth=z(), accel_f=z(), depth_f=z())
             self.maps.mask.fill_(1.0)
 
-        def filter(self, kind):
-            self.maps.accel_f.fill_(-1.0 if kind == "adaptive" else 0.0)
-            self.maps.depth_f.fill_(-1.0 if kind == "adaptive" else 0.0)
+        def filter(self, kind, out=None):
+            accel_f, depth_f = out if out is not None else (self.maps.accel_f, self.maps.depth_f)
+            accel_f.fill_(-1.0 if kind == "adaptive" else 0.0)
+            depth_f.fill_(-1.0 if kind == "adaptive" else 0.0)
 
     class Sim:
         def __init__(self, scene, scene_path=None, device="cpu", write_outputs=True):

@@ -197,7 +197,7 @@ class _FakeScreen:
     def __init__(self, h, w, device):
         self.maps = _FakeMaps(h, w, device)
 
-    def filter(self, kind):
+    def filter(self, kind, out=None):
         m = self.maps
         M, D, Z = m.mask.numpy(), m.accel.numpy(), m.depth.numpy()
         if kind == "none":
@@ -206,8 +206,9 @@ class _FakeScreen:
             sigma = 1.5 if kind == "adaptive" else 0.7
             Ds = _smooth_covered(D, M, sigma)
             Zs = np.where(M > 0, _smooth_covered(np.where(M > 0, Z, 0), M, sigma), np.inf)
-        m.accel_f.assign(Ds.astype(np.float32))
-        m.depth_f.assign(Zs.astype(np.float32))
+        accel_f, depth_f = out if out is not None else (m.accel_f, m.depth_f)
+        accel_f.assign(Ds.astype(np.float32))
+        depth_f.assign(Zs.astype(np.float32))
 
 
 class FakeSimulation:

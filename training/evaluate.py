@@ -236,18 +236,17 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
     fl = FlickerAccumulator(result.dt)
     n_frames = int(scene.time.frames)
     t0 = time.perf_counter()
+    target = None
     for i, record in enumerate(sim.frames()):
         maps = sim.screen.maps
+        if target is None:  # the target's own arrays: the run goes on from what the method made
+            target = (wp.empty_like(maps.accel_f), wp.empty_like(maps.depth_f))
         M = maps.mask.numpy().copy()
         D_star, Z_star = maps.accel_f.numpy().copy(), maps.depth_f.numpy().copy()
         result.foam.append(_foam_count(record, sim))
         fl.add(D_star, M)
-        sim.screen.filter("adaptive")  # the target, from the same raw maps
-        result.add_frame(D_star, Z_star, maps.accel_f.numpy(), maps.depth_f.numpy(), M)
-        # put the method's D*, Z* back: the run goes on from what the method made (a temporal
-        # denoiser may read its previous output there), not from the target
-        maps.accel_f.assign(D_star)
-        maps.depth_f.assign(Z_star)
+        sim.screen.filter("adaptive", out=target)  # the target, from the same raw maps
+        result.add_frame(D_star, Z_star, target[0].numpy(), target[1].numpy(), M)
         if i == n_frames // 2:
             result.sample = {"frame": i + 1, "raw_D": maps.accel.numpy().copy(), "D_star": D_star, "M": M}
     result.flicker_series, result.flicker_var = fl.series, fl.variance

@@ -116,19 +116,23 @@ class ScreenMaps:
                                       self.radius_scale, self.radius_z, cam.near, self.map_key)
         splat_kernels.resolve_maps(self.map_key, particle_dv, m.depth, m.accel, m.mask)
 
-    def filter(self, kind: str) -> None:
-        """Writes Z*, D* from Z, D: ``none`` copies, ``binomial`` is the n = 3 filter, ``adaptive`` Eq 6."""
+    def filter(self, kind: str, out=None) -> None:
+        """Writes Z*, D* from Z, D: ``none`` copies, ``binomial`` is the n = 3 filter, ``adaptive`` Eq 6.
+
+        out: (D*, Z*) arrays to write instead of the maps' own ``accel_f``, ``depth_f`` (an
+        evaluation's target beside what the run's denoiser made)."""
         if kind not in FILTER_KINDS:
             raise ValueError(f"filter kind must be one of {FILTER_KINDS}, got {kind!r}")
         m = self.maps
+        accel_f, depth_f = out if out is not None else (m.accel_f, m.depth_f)
         if kind == "none":
-            wp.copy(m.depth_f, m.depth)
-            wp.copy(m.accel_f, m.accel)
+            wp.copy(depth_f, m.depth)
+            wp.copy(accel_f, m.accel)
             return
         adaptive = kind == "adaptive"
         cfg = self.filter_config
         for axis, src, dst in ((0, (m.accel, m.depth), (self.filter_accel, self.filter_depth)),
-                               (1, (self.filter_accel, self.filter_depth), (m.accel_f, m.depth_f))):
+                               (1, (self.filter_accel, self.filter_depth), (accel_f, depth_f))):
             filter_kernels.binomial_pass(src[0], src[1], m.accel, m.mask, axis, adaptive, 3, cfg.alpha, cfg.eta,
                                          self.max_filter_size, dst[0], dst[1])
 
