@@ -14,7 +14,7 @@ COMMON=(--batch 16 --lr-every 1500 --lr-gamma 0.8 --val-every 250 --val-patches 
 if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr-every 20 --lr-gamma 0.75 --val-every 10 --val-patches 4 --steps 60 --until-flat 0.02 --workers 0)
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
 W=(0.02 0.05 0.1); NAMES=(w02 w05 w1)
-if [ "${PHASE:-train}" = train ] || [ -z "$PHASE" ]; then
+if [ "${PHASE:-train}" = train ]; then
 for i in 0 1 2; do
   python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset fast --temporal \
     --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
