@@ -171,6 +171,8 @@ class FrameOutputs:
         self._blocks.extend(self._all_blocks)
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=ignore_signals)
+        for _ in range(workers):   # every worker starts (and imports pxr) now, not at the first frames
+            self._pool.submit(time.sleep, 0)
 
     def _open_usd(self, resume_frame):
         from .usd import UsdWriter
