@@ -87,7 +87,8 @@ class BlowUpGuard:
         self.foam = foam
         self.accelerations = accelerations
         self.bound, self.terms = speed_bound(scene, solver, frame_dt, step_dt)
-        self.health = wp.zeros(4, dtype=float, device=solver.device)
+        self.readback = solver.readback
+        self.health = self.readback.zeros(4, float)
         self._cap_reported = False
 
     def measure(self) -> None:
@@ -100,11 +101,13 @@ class BlowUpGuard:
         if self.foam is not None:
             f = self.foam.foam
             health_kernels.particle_health(f.foam_x, f.foam_v, f.foam_count, 2, self.health)
+        self.readback.mark()
 
     def read(self) -> dict:
-        """The measured health. Synchronisation point: a 4-float readback, taken right after the
-        frame's statistics (the device is already idle)."""
-        h = self.health.numpy()
+        """The measured health, from the frame's one readback copy (``solver.readback``) when it
+        was taken after :meth:`measure`; otherwise one copy now (a synchronisation point)."""
+        self.readback.fetch()
+        h = self.readback.host(self.health)
         return {"max_water_speed": float(h[0]), "water_nonfinite": bool(h[1] > 0),
                 "max_foam_speed": float(h[2]), "foam_nonfinite": bool(h[3] > 0)}
 

@@ -65,7 +65,7 @@ class Simulation:
             from .foam.system import FoamSystem
 
             self.foam = FoamSystem(scene.foam, self.solver.grid, self.camera, scene.seed, self.device,
-                                   gravity=scene.fluid.gravity)
+                                   gravity=scene.fluid.gravity, readback=self.solver.readback)
         from .foam.water import FoamWater
 
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
@@ -169,7 +169,9 @@ class Simulation:
         elif not self.scene.foam.every_step:
             self._foam_interval(self.frame, self.steps_per_frame)
         self.guard.measure()
-        stats = self.solver.frame_stats()  # synchronises: the frame's wall time ends here
+        if self.foam is not None:
+            self.foam.gather_stats()
+        stats = self.solver.frame_stats()  # the frame's one readback copy: its wall time ends here
         wall_ms = (time.perf_counter() - t0) * 1e3
         self.clock.flush()  # resolves this frame's events: only now is its flip_step time known
         flip_ms = self.clock.total_ms.get("flip_step", 0.0) - flip_ms_before

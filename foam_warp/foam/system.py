@@ -62,6 +62,7 @@ class FoamSystem:
         air_drag: float = AIR_DRAG,
         bubble_rise: float = BUBBLE_RISE,
         bubble_drag: float = BUBBLE_DRAG,
+        readback=None,
     ):
         self.config = config
         self.grid = grid
@@ -88,7 +89,11 @@ class FoamSystem:
         self.triangles = TriangleState.allocate(nx, ny, self.device)
         self.emission_stats = wp.zeros(4, dtype=wp.int64, device=self.device)
         self.expired_total = wp.zeros(1, dtype=wp.int64, device=self.device)
-        self._stats = wp.zeros(len(foam_advect.STATS_KEYS), dtype=wp.int64, device=self.device)
+        from ..sim.readback import Readback
+
+        self.readback = readback if readback is not None else Readback(self.device)
+        self._stats = self.readback.zeros(len(foam_advect.STATS_KEYS), wp.int64)
+        self._gathered = False
 
     def emit(self, maps, fields, frame: int, elapsed: float, accel_dt: float, solids=None, sim_time=None) -> None:
         """Steps 8-11: C* from the maps, triangles, 3D triangles, new foam particles, then every
@@ -187,17 +192,26 @@ class FoamSystem:
             tuple(_head(a, n) for a in self._scratch), f.foam_count, self.expired_total,
         )
 
-    def frame_stats(self) -> dict:
-        """Foam counters of the frame (see ``foam_advect.STATS_KEYS``). Synchronisation point:
-        one host readback."""
+    def gather_stats(self) -> None:
+        """Queues the gathering of the foam counters into ``readback`` (no readback)."""
         f = self.foam
         n = self._launch_size(f.foam_count, f.foam_kind.shape[0])
         foam_advect.gather_stats(
             f.foam_count, _head(f.foam_kind, n), self.triangles.tri_count, self.emission_stats, self.expired_total,
             self._stats,
         )
-        values = self._stats.numpy()
-        return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, values)}
+        self.readback.mark()
+        self._gathered = True
+
+    def frame_stats(self) -> dict:
+        """Foam counters of the frame (see ``foam_advect.STATS_KEYS``), gathered now unless
+        :meth:`gather_stats` ran since the last call. Synchronisation point: one readback copy,
+        none when the frame's copy (``Solver.frame_stats``, sharing ``readback``) came after the gathering."""
+        if not self._gathered:
+            self.gather_stats()
+        self.readback.fetch()
+        self._gathered = False
+        return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, self.readback.host(self._stats))}
 
     def host_arrays(self) -> dict:
         """Live foam as NumPy arrays, for scripts and tests (the frame loop's writer takes its own

@@ -29,6 +29,7 @@ from .forces import BodyForces
 from .graph import GraphCache
 from .grid import Grid
 from .pressure import PressureSolver
+from .readback import Readback
 from .solids import SolidSet
 from .state import GridState, TransferState, WaterState
 from .transfer import extrapolate_faces, mark_cells, particles_to_grid
@@ -98,7 +99,9 @@ class FlipSolver:
         self._max_speed = wp.zeros(1, dtype=float, device=d)
         self._record_count = wp.zeros(1, dtype=wp.int32, device=d)
         self._record = wp.zeros(STEP_RECORD, dtype=wp.int32, device=d)
-        self._stats = wp.zeros(frame_stats.size(STEP_RECORD, self.pressure.stats_capacity), dtype=wp.float64, device=d)
+        self.readback = Readback(d)
+        """The frame's statistics, this solver's and the guard's and foam's, read in one copy."""
+        self._stats = self.readback.zeros(frame_stats.size(STEP_RECORD, self.pressure.stats_capacity), wp.float64)
         # Emitted water enters at its emitter's speed before the particles can report it.
         self._emitter_speed = max((float(np.linalg.norm(e.velocity)) for e in scene.emitters), default=0.0)
         self._gravity_norm = math.sqrt(sum(g * g for g in self.gravity))
@@ -207,7 +210,8 @@ class FlipSolver:
     def frame_stats(self) -> dict:
         """Statistics since the last call. Synchronisation point (once per frame): the particle
         count, the emitter totals, the substep and pressure records are gathered on the device
-        (``kernels/frame_stats.py``) and read back in one copy.
+        (``kernels/frame_stats.py``) and read back in one copy of ``readback``, which brings
+        whatever else was gathered into it (the guard's health, the foam's counters) along.
 
         Keys: ``time`` (s), ``particle_count``, ``capacity``, ``substeps`` (per step),
         ``pressure_iterations`` and ``pressure_residuals`` (per solve, relative residual),
@@ -217,7 +221,8 @@ class FlipSolver:
         frame_stats.gather(w.particle_count, e.emit_total, e.emit_dropped, self._record_count, self._record,
                            p.stats_count, p.stats_missed, p.stats_iterations, p.stats_residual, p.stats_converged,
                            self._stats)
-        host = self._stats.numpy()
+        self.readback.read()
+        host = self.readback.host(self._stats)
         self._record_count.zero_()
         r, c = STEP_RECORD, p.stats_capacity
         steps = int(host[3])
