@@ -8,7 +8,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; df -h /dev/shm |
 T0=$(date +%s); L="$OUT"/log.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
 if [ -z "$NO_TESTS" ]; then
-timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py > "$OUT"/tests.txt 2>&1; el tests $?
+timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
 fi
 [ -n "$ONLY_TESTS" ] && exit 0
