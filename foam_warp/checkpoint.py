@@ -20,8 +20,9 @@ emitter randomness is a hash of (seed, frame or step counter, index): nothing el
 The arrays are copied into preallocated host memory (pinned on CUDA, asynchronously) and saved
 by a thread of their own, after every frame up to the checkpoint is complete on disk
 (``foam_warp.io.frame_output``). Only the newest checkpoint is kept: the previous one is removed
-after the new one is renamed into place. A checkpoint is about the size of the simulation's device state (at paper scale,
-two_boxes at 150^3 with 1.7M water and 2M foam slots: about 0.4 GB).
+after the new one is renamed into place. Particle arrays are saved up to their live count (:func:`live_counts`), the rest whole: a
+checkpoint is about the size of the live state (at paper scale, two_boxes at 150^3 with 1.6M
+water, a few hundred foam particles and 400x300 maps: about 0.15 GB).
 """
 from __future__ import annotations
 
@@ -80,6 +81,22 @@ def simulation_arrays(sim) -> dict[str, wp.array]:
     return out
 
 
+def live_counts(sim, record: dict) -> dict[str, int]:
+    """Arrays of :func:`simulation_arrays` saved only up to their live count: the water's and the
+    foam's particle arrays (the slots past ``particles`` and ``foam_count`` are free and no kernel
+    reads them; at paper scale the 2M foam slots are mostly free), from the frame ``record``."""
+    out = {}
+    arrays = simulation_arrays(sim)
+    particle_sets = [("water.", sim.solver.water.capacity, int(record["particles"]))]
+    if sim.foam is not None:
+        particle_sets.append(("foam.foam.", sim.foam.foam.capacity, int(record["foam"]["foam_count"])))
+    for prefix, capacity, count in particle_sets:
+        for name, a in arrays.items():
+            if name.startswith(prefix) and a.ndim == 1 and a.shape[0] == capacity and capacity > 1:
+                out[name] = count
+    return out
+
+
 def host_state(sim) -> dict[str, np.ndarray]:
     """The host scalars of the state of ``sim`` (its arrays: :func:`simulation_arrays`)."""
     return {"host.frame": np.int64(sim.frame), "host.solver_time": np.float64(sim.solver.time)}
@@ -128,13 +145,21 @@ def restore(sim, path: Path) -> int:
     if missing or extra or not set(_HOST) <= set(stored):
         raise UserError(f"{path}: checkpoint does not match this simulation (missing {missing[:5]}, "
                         f"unexpected {extra[:5]})")
+    heads = {}
     for name, a in arrays.items():
-        host = a.numpy()
-        if stored[name].shape != host.shape or stored[name].dtype != host.dtype:
-            raise UserError(f"{path}: {name} has shape {stored[name].shape} {stored[name].dtype}, the simulation "
-                            f"{host.shape} {host.dtype}")
+        host_shape, dtype = a.numpy().shape, a.numpy().dtype
+        got = stored[name]
+        head = got.shape[1:] == host_shape[1:] and got.shape[0] <= host_shape[0] and a.ndim == 1
+        if got.dtype != dtype or not (got.shape == host_shape or head):
+            raise UserError(f"{path}: {name} has shape {got.shape} {got.dtype}, the simulation "
+                            f"{host_shape} {dtype}")
+        heads[name] = got.shape[0] if got.shape != host_shape else None
     for name, a in arrays.items():
-        a.assign(stored[name])
+        n = heads[name]
+        if n is None:
+            a.assign(stored[name])
+        elif n:      # a particle array's live head (live_counts); the free slots stay as they are
+            a[:n].assign(stored[name])
     sim.frame = int(stored["host.frame"])
     sim.solver.time = float(stored["host.solver_time"])
     return sim.frame

@@ -224,7 +224,7 @@ class Simulation:
                     with self.clock("write_submit"):
                         outputs.submit(record)
                         if every and record["frame"] % every == 0:
-                            outputs.submit_checkpoint()
+                            outputs.submit_checkpoint(record)
                 if progress is not None:
                     progress({
                         "frame": record["frame"], "flip_ms_per_step": record["flip_ms_per_step"],

@@ -103,6 +103,10 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
     # Only the newest is kept (a kill between the new one's rename and the old one's removal leaves two).
     assert checkpoint >= 4 and len(saved) in (1, 2)
     kept = {f: (run / "frames" / f"{f:04d}.usdc").stat().st_mtime_ns for f in range(1, checkpoint + 1)}
+    at = {r["frame"]: r for r in records(run)}[checkpoint]
+    with np.load(run / "checkpoints" / f"{checkpoint:04d}.npz") as data:   # particle arrays: live heads only
+        assert len(data["water.particle_x"]) == at["particles"]
+        assert len(data["foam.foam.foam_x"]) == len(data["foam.foam.foam_id"]) == at["foam"]["foam_count"]
 
     resumed = cli(*args, "--out", "run", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr

@@ -216,11 +216,11 @@ class FrameOutputs:
         self.writer.submit(self._write, frame, snap, transforms, dict(record),
                            on_done=lambda: self.snapshots.release(snap))
 
-    def submit_checkpoint(self) -> None:
-        """Snapshots the whole state of the simulation (its current frame) into the checkpoint's
-        host memory and queues it (:mod:`foam_warp.checkpoint`); waits while the previous
-        checkpoint is still being saved."""
-        from ..checkpoint import host_state, simulation_arrays
+    def submit_checkpoint(self, record: dict) -> None:
+        """Snapshots the whole state of the simulation at frame ``record["frame"]`` (the current
+        one; particle arrays up to their live counts) into the checkpoint's host memory and
+        queues it (:mod:`foam_warp.checkpoint`); waits while the previous checkpoint is still being saved."""
+        from ..checkpoint import host_state, live_counts, simulation_arrays
 
         arrays = simulation_arrays(self.sim)
         if self._ckpt_writer is None:
@@ -228,7 +228,8 @@ class FrameOutputs:
             self._ckpt_writer = BackgroundWriter(depth=1, name="foam_warp-checkpoint")
         snap = self._ckpt_snapshots.acquire(self._ckpt_writer)
         try:
-            snap.fill({k: (a, None) for k, a in arrays.items()}, self.device)
+            counts = live_counts(self.sim, record)
+            snap.fill({k: (a, counts.get(k)) for k, a in arrays.items()}, self.device)
         except BaseException:
             self._ckpt_snapshots.release(snap)
             raise
