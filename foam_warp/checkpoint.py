@@ -22,7 +22,7 @@ by a thread of their own, after every frame up to the checkpoint is complete on 
 (``foam_warp.io.frame_output``). Only the newest checkpoint is kept: the previous one is removed
 after the new one is renamed into place. Particle arrays are saved up to their live count (:func:`live_counts`), the rest whole: a
 checkpoint is about the size of the live state (at paper scale, two_boxes at 150^3 with 1.6M
-water, a few hundred foam particles and 400x300 maps: about 0.15 GB).
+water, a few hundred foam particles and 400x300 maps: about 0.18 GB).
 """
 from __future__ import annotations
 
