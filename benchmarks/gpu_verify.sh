@@ -16,6 +16,8 @@ timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame
 timeout 60 python3 -m benchmarks.writer_layer --out "$OUT"/writer_layer.json >> $L 2>&1; el layer $?
 timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?
 timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --set output.checkpoint_every=0 --out "$OUT"/cuda_loop_nockpt.json >> $L 2>&1; el loop_nockpt $?
+timeout 60 python3 -m benchmarks.kernel_breakdown --scene two_boxes --out "$OUT"/kernels_two_boxes.json > /dev/null 2>> $L; el kernels_tb $?
+timeout 60 python3 -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5.0 --warmup 15 --out "$OUT"/kernels_dam128.json > /dev/null 2>> $L; el kernels_dam $?
 rm -rf /tmp/tb /tmp/tb2
 timeout 25 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --out /tmp/tb > /dev/null 2>> $L; el full $?
 timeout 20 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --water-from /tmp/tb --out /tmp/tb2 > /dev/null 2>> $L; el rerun $?
