@@ -123,7 +123,8 @@ def test_host_buffers_of_the_outputs_match_the_real_allocations(tmp_path, foam_o
     sim = Simulation(scene, device="cpu")
     outputs = FrameOutputs(sim)
     try:
-        outputs.submit_checkpoint()
+        outputs.submit_checkpoint({"frame": 0, "particles": int(sim.solver.water.particle_count.numpy()[0]),
+                                   "foam": {"foam_count": 0}})
     finally:
         outputs.close()
     est = estimate_memory(scene, "cpu").host
