@@ -13,26 +13,30 @@ DIRS=$(ls -d "$DATA"/r* | grep -v log); DEV=cuda; EV=(--frames 30 --repeats 20 -
 COMMON=(--batch 16 --lr-every 1500 --lr-gamma 0.8 --val-every 250 --val-patches 256 --steps 100000 --until-flat 0.02 --min-steps ${MIN_STEPS:-15000})
 if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr-every 20 --lr-gamma 0.75 --val-every 10 --val-patches 4 --steps 60 --until-flat 0.02 --workers 0)
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
-W=(0.02 0.05 0.1); NAMES=(w02 w05 w1)
+# WEIGHTS: the flicker weights trained (run names w02, w05, w1 for 0.02, 0.05, 0.1); TRAIN_DNCNN=0: no DnCNN run,
+# the evaluation's DnCNN is then DNCNN (default training/report/dncnn.pt, the long-trained baseline).
+W=(${WEIGHTS:-0.02 0.05 0.1}); NAMES=(); for w in "${W[@]}"; do NAMES+=("w${w#0.}"); done
+if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
-for i in 0 1 2; do
+for i in "${!W[@]}"; do
   python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset fast --temporal \
     --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
 done
-python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
+[ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
   --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/dncnn.log" 2>&1 &
 wait; el train 0
-for r in w02 w05 w1 dncnn; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
-tar -cf "$OUT"/runs_best.tar -C "$RUNS" --exclude=last.pt w02 w05 w1 dncnn w02.log w05.log w1.log dncnn.log
-tar -cf "$OUT"/runs_last.tar -C "$RUNS" w02/last.pt w05/last.pt w1/last.pt
-cp "$RUNS"/dncnn/last.pt "$OUT"/dncnn_last.pt 2>/dev/null
+for r in "${NAMES[@]}" "${DN[@]}"; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
+LOGS=(); LAST=(); for r in "${NAMES[@]}" "${DN[@]}"; do LOGS+=("$r" "$r.log"); LAST+=("$r/last.pt"); done
+tar -cf "$OUT"/runs_best.tar -C "$RUNS" --exclude=last.pt "${LOGS[@]}"
+tar -cf "$OUT"/runs_last.tar -C "$RUNS" "${LAST[@]}"
 tar -czf "$OUT"/data_manifests.tar.gz -C "$DATA" $(cd "$DATA" && ls -d r*/manifest.json gen_*.log 2>/dev/null)
 fi
 [ "$PHASE" = train ] && exit 0
 for s in training/heldout/*.yaml; do
   n=$(basename $s .yaml)
-  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/w05/best.pt" --variant w02="$RUNS/w02/best.pt" \
-    --variant w1="$RUNS/w1/best.pt" --dncnn "$RUNS/dncnn/best.pt" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
+  VAR=(); for r in "${NAMES[@]:1}"; do VAR+=(--variant "$r=$RUNS/$r/best.pt"); done
+  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/${NAMES[0]}/best.pt" "${VAR[@]}" \
+    --dncnn "$DNCNN" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
 done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
