@@ -2,7 +2,8 @@
 # The CUDA checks this code still owes (issues 11-13), in one command of about 6 minutes on an H100:
 # CUDA tests of the step graph, fused multigrid, foam in solids, re-run and resume; the paper-scale
 # targets (frames, MG, P2G, Newton); the writer figure; the re-run timing. OUT=folder for the results.
-# ONLY_TESTS=1: the tests alone; NO_TESTS=1: all but the tests; NO_MG=1: without the multigrid sweep.
+# ONLY_TESTS=1: the tests alone; NO_TESTS=1: all but the tests; NO_MG=1: without the multigrid sweep;
+# NO_RERUN=1: without the re-run timing (issue 11).
 OUT="${OUT:-results/gpu_verify}"; mkdir -p "$OUT"; export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; df -h /dev/shm | tail -1
 T0=$(date +%s); L="$OUT"/log.txt
@@ -18,6 +19,7 @@ timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_bo
 timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --set output.checkpoint_every=0 --out "$OUT"/cuda_loop_nockpt.json >> $L 2>&1; el loop_nockpt $?
 timeout 60 python3 -m benchmarks.kernel_breakdown --scene two_boxes --out "$OUT"/kernels_two_boxes.json > /dev/null 2>> $L; el kernels_tb $?
 timeout 60 python3 -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5.0 --warmup 15 --out "$OUT"/kernels_dam128.json > /dev/null 2>> $L; el kernels_dam $?
+if [ -z "$NO_RERUN" ]; then
 rm -rf /tmp/tb /tmp/tb2
 timeout 25 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --out /tmp/tb > /dev/null 2>> $L; el full $?
 timeout 20 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --water-from /tmp/tb --out /tmp/tb2 > /dev/null 2>> $L; el rerun $?
@@ -28,5 +30,6 @@ for k in ("/tmp/tb", "/tmp/tb2"):
     w = [r["wall_ms"] for r in recs[3:]]
     print(k, "frames", len(recs), "median wall_ms/frame", statistics.median(w), "foam last", recs[-1].get("foam", {}).get("foam_count"))
 PY
+fi
 [ -z "$NO_MG" ] && timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?
 grep -v "^\s*$" $L | grep -v "it/s\]\|frame/s\]" | tail -80
