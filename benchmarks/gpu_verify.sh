@@ -1,25 +1,28 @@
 #!/bin/bash
-# The CUDA checks this code still owes (issues 11-13), in one command of about 6 minutes on an H100:
-# CUDA tests of the step graph, fused multigrid, foam in solids, re-run and resume; the paper-scale
-# targets (frames, MG, P2G, Newton); the writer figure; the re-run timing. OUT=folder for the results.
-# ONLY_TESTS=1: the tests alone; NO_TESTS=1: all but the tests; NO_MG=1: without the multigrid sweep;
-# NO_RERUN=1: without the re-run timing (issue 11).
+# The CUDA checks this code still owes (issues 11-13), in one command of about 8 minutes on an H100:
+# CUDA tests of the step graph, fused multigrid, foam in solids, re-run, resume and readback; the
+# paper-scale targets (frames, MG, P2G; the Newton peer apart); the writer's layer parts and the
+# writer figure with and without checkpoints; per-kernel breakdowns; the re-run timing; the MG sweep.
+# OUT=folder for the results. STEPS=the steps to run, in this order (default: all of them):
+#   tests paper layer loop loop_nockpt kernels_tb kernels_dam newton rerun mg
 OUT="${OUT:-results/gpu_verify}"; mkdir -p "$OUT"; export PYTHONUNBUFFERED=1
+STEPS=" ${STEPS:-tests paper layer loop loop_nockpt kernels_tb kernels_dam newton rerun mg} "
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; df -h /dev/shm | tail -1
 T0=$(date +%s); L="$OUT"/log.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
-if [ -z "$NO_TESTS" ]; then
+has() { [[ "$STEPS" == *" $1 "* ]]; }
+if has tests; then
 timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
 fi
-[ -n "$ONLY_TESTS" ] && exit 0
-timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?
-timeout 60 python3 -m benchmarks.writer_layer --out "$OUT"/writer_layer.json >> $L 2>&1; el layer $?
-timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?
-timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --set output.checkpoint_every=0 --out "$OUT"/cuda_loop_nockpt.json >> $L 2>&1; el loop_nockpt $?
-timeout 60 python3 -m benchmarks.kernel_breakdown --scene two_boxes --out "$OUT"/kernels_two_boxes.json > /dev/null 2>> $L; el kernels_tb $?
-timeout 60 python3 -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5.0 --warmup 15 --out "$OUT"/kernels_dam128.json > /dev/null 2>> $L; el kernels_dam $?
-if [ -z "$NO_RERUN" ]; then
+has paper && { timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame_two*,frame_dam*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?; }
+has layer && { timeout 60 python3 -m benchmarks.writer_layer --out "$OUT"/writer_layer.json >> $L 2>&1; el layer $?; }
+has loop && { timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?; }
+has loop_nockpt && { timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --set output.checkpoint_every=0 --out "$OUT"/cuda_loop_nockpt.json >> $L 2>&1; el loop_nockpt $?; }
+has kernels_tb && { timeout 60 python3 -m benchmarks.kernel_breakdown --scene two_boxes --out "$OUT"/kernels_two_boxes.json > /dev/null 2>> $L; el kernels_tb $?; }
+has kernels_dam && { timeout 60 python3 -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5.0 --warmup 15 --out "$OUT"/kernels_dam128.json > /dev/null 2>> $L; el kernels_dam $?; }
+has newton && { timeout 150 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame_newton*' --no-plots --out "$OUT"/cuda_newton.json >> $L 2>&1; el newton $?; }
+if has rerun; then
 rm -rf /tmp/tb /tmp/tb2
 timeout 25 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --out /tmp/tb > /dev/null 2>> $L; el full $?
 timeout 20 python3 -m foam_warp.run scenes/two_boxes.yaml --device cuda --frames 12 --water-from /tmp/tb --out /tmp/tb2 > /dev/null 2>> $L; el rerun $?
@@ -31,5 +34,5 @@ for k in ("/tmp/tb", "/tmp/tb2"):
     print(k, "frames", len(recs), "median wall_ms/frame", statistics.median(w), "foam last", recs[-1].get("foam", {}).get("foam_count"))
 PY
 fi
-[ -z "$NO_MG" ] && timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?
+has mg && { timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?; }
 grep -v "^\s*$" $L | grep -v "it/s\]\|frame/s\]" | tail -80
