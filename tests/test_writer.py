@@ -187,3 +187,32 @@ def test_loop_benchmark_cases_run(tmp_path):
                                    out_dir=str(tmp_path))
     assert out["on"]["writer_ms_median"] > 0 and out["off"]["writer_ms_median"] == 0
     assert out["ratio_on_off"] > 0 and out["on"]["particles"] == out["off"]["particles"]
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="needs CUDA")
+def test_cuda_writer_reads_a_snapshot_while_the_simulation_thread_captures_a_graph():
+    """The writer thread waits for a snapshot's copies while the simulation's thread captures
+    its step graph (found on an H200: ``wp.synchronize_event`` refuses during any capture)."""
+    device = "cuda:0"
+    src = wp.array(np.arange(4096, dtype=np.float32), device=device)
+    other = wp.zeros(4096, dtype=float, device=device)
+    snapshots = HostSnapshots({"a": src}, device, slots=1)
+    writer = BackgroundWriter()
+    snap = snapshots.acquire(writer)
+    snap.fill({"a": (src, None)}, device)
+    got, errors = {}, []
+
+    def read():
+        try:
+            got["a"] = snap.view("a").copy()
+        except BaseException as e:  # noqa: BLE001
+            errors.append(e)
+
+    with wp.ScopedCapture(device):
+        other.zero_()
+        reader = threading.Thread(target=read)
+        reader.start()
+        reader.join(timeout=30)
+    writer.close()
+    assert not errors, errors
+    assert np.array_equal(got["a"], np.arange(4096, dtype=np.float32))

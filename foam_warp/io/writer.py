@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from typing import Callable
 
 import warp as wp
@@ -20,6 +21,7 @@ import warp as wp
 QUEUE_DEPTH = 2
 """Jobs (frames, checkpoints) that may wait for the writer; also the number of host snapshots."""
 _POLL_S = 0.1
+_EVENT_POLL_S = 2e-4
 
 
 class WriterError(RuntimeError):
@@ -57,9 +59,15 @@ class Snapshot:
 
     def view(self, name: str):
         """The copied rows of ``name`` as a NumPy view of the host buffer (valid until released).
-        Waits for the copies first (the writer thread calls this)."""
+        Waits for the copies first (the writer thread calls this).
+
+        It polls the event instead of ``wp.synchronize_event``, which refuses while any thread
+        captures a graph on the device: the simulation's thread captures its step graphs while
+        this thread writes the frames before, and Warp's thread-local capture mode allows other
+        threads to query events meanwhile."""
         if self.event is not None:
-            wp.synchronize_event(self.event)
+            while not self.event.is_complete:
+                time.sleep(_EVENT_POLL_S)
             self.event = None
         return self.buffers[name].numpy()[: self.counts[name]]
 
