@@ -9,8 +9,9 @@ frame is 1.6M), on this machine's CPU and disk, medians of ``--repeat`` frames:
 - ``export_ms``: ``Sdf.Layer.Export`` of the layer to ``--out-dir`` (no fsync);
 - ``fsync_ms``: flushing that file to disk;
 - ``layer_ms``: ``write_frame_layer`` as the writer calls it (validation, extents, atomic rename);
-- ``pool``: ``workers`` processes writing ``--frames`` layers at once from shared memory, as the
-  frame loop's workers do: wall ms per layer, i.e. the writer's pace with that many workers;
+- ``pool``: for each of ``--workers`` (default 4 and what a GPU run uses), that many processes
+  writing ``--frames`` layers at once from shared memory, as the frame loop's workers do: wall
+  ms per layer, i.e. the writer's pace with that many workers;
 - ``disk_mb_s``: sequential write with fsync of a file the size of one layer.
 
     python -m benchmarks.writer_layer --particles 1600000 --out results/writer_layer.json
@@ -51,7 +52,7 @@ def _fsync(path) -> None:
         os.close(fd)
 
 
-def bench(particles: int, repeat: int, frames: int, workers: int, out_dir: str | None) -> dict:
+def bench(particles: int, repeat: int, frames: int, worker_counts: list[int], out_dir: str | None) -> dict:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -91,21 +92,23 @@ def bench(particles: int, repeat: int, frames: int, workers: int, out_dir: str |
         result["disk_mb_s"] = size / 1e6 / (_median_ms(raw, repeat) / 1e3)
 
         shared = {f"water.{k}": v for k, v in water.items()}   # the frame loop's keys
-        blocks = [block] + [SharedBlock(block.shm.size) for _ in range(workers - 1)]
+        blocks = [block] + [SharedBlock(block.shm.size) for _ in range(max(worker_counts) - 1)]
         layouts = [b.put(shared) for b in blocks]
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=ignore_signals) as pool:
-            for f in [pool.submit(time.sleep, 0.5) for _ in range(workers)]:
-                f.result()   # every worker started and has imported pxr
-            t0 = time.perf_counter()
-            futures = [pool.submit(write_shared_frame_layer, spec, 1 + k, blocks[k % workers].name,
-                                   layouts[k % workers], []) for k in range(frames)]
-            for f in futures:
-                f.result()
-            wall = time.perf_counter() - t0
+        result["pool"] = []
+        for workers in worker_counts:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=ignore_signals) as pool:
+                for f in [pool.submit(time.sleep, 0.5) for _ in range(workers)]:
+                    f.result()   # every worker started and has imported pxr
+                t0 = time.perf_counter()
+                futures = [pool.submit(write_shared_frame_layer, spec, 1 + k, blocks[k % workers].name,
+                                       layouts[k % workers], []) for k in range(frames)]
+                for f in futures:
+                    f.result()
+                wall = time.perf_counter() - t0
+            result["pool"].append({"workers": workers, "frames": frames, "ms_per_layer": wall * 1e3 / frames})
         for b in blocks:
             b.close()
-        result["pool"] = {"workers": workers, "frames": frames, "ms_per_layer": wall * 1e3 / frames}
     return result
 
 
@@ -114,13 +117,15 @@ def main(argv=None) -> None:
     parser.add_argument("--particles", type=int, default=1_600_000)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--frames", type=int, default=16, help="layers the worker pool writes")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: LAYER_WORKERS)")
+    parser.add_argument("--workers", type=int, nargs="+", default=None,
+                        help="worker pool sizes to time (default: 4 and the frame loop's count on a GPU)")
     parser.add_argument("--out-dir", default=None, help="folder on the disk to measure (default: a temporary folder)")
     parser.add_argument("--out", default=None, help="write the result JSON here too")
     args = parser.parse_args(argv)
-    from foam_warp.io.frame_output import LAYER_WORKERS
+    from foam_warp.io.frame_output import layer_workers
 
-    result = bench(args.particles, args.repeat, args.frames, args.workers or LAYER_WORKERS, args.out_dir)
+    counts = args.workers or sorted({4, layer_workers("cuda:0")})
+    result = bench(args.particles, args.repeat, args.frames, counts, args.out_dir)
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -52,7 +52,7 @@ accelerations, 12 bytes each, ids 8) at capacity; ``writer.QUEUE_DEPTH`` (2) sna
 SNAPSHOT_FOAM_BYTES_PER_PARTICLE = 44
 """With ``output.usd`` and foam: the snapshot's foam (positions, velocities 12 each, ids 8, kinds,
 ages, lifetimes 4 each) at ``foam.max_particles``; also the bytes of both in a layer worker's
-shared-memory block (CUDA, ``frame_output.LAYER_WORKERS`` blocks)."""
+shared-memory block (CUDA, ``frame_output.layer_workers`` blocks)."""
 SNAPSHOT_MAP_BYTES_PER_NODE = 28
 """With ``output.maps``: the snapshot's seven float32 map channels."""
 PREVIEW_BYTES_PER_PIXEL = 3

@@ -144,7 +144,10 @@ def test_host_buffers_follow_the_output_settings():
     assert estimate_memory(scene, "cpu").host == {}
     scene.output.usd = True
     cpu, cuda = estimate_memory(scene, "cpu").host["output.usd"], estimate_memory(scene, "cuda:0").host["output.usd"]
-    assert cuda == 3 * cpu        # two pinned snapshots + four layer workers' shared-memory blocks
+    from foam_warp.io.frame_output import layer_workers
+
+    workers = layer_workers("cuda:0")
+    assert 2 * cuda == (2 + workers) * cpu     # two pinned snapshots + one shared-memory block per layer worker
 
 
 def test_host_buffers_count_on_the_cpu_and_against_host_memory_on_cuda():

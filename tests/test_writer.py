@@ -137,6 +137,17 @@ def test_guard_stops_on_non_finite_or_fast_water_and_reports_the_cap_once(tmp_pa
     assert len(caught) == 1 and "substep cap" in str(caught[0].message)
 
 
+
+def test_layer_workers_are_half_the_cpus_from_2_to_8_on_a_gpu(monkeypatch):
+    from foam_warp.io import frame_output
+
+    monkeypatch.delenv("FOAM_WARP_LAYER_WORKERS", raising=False)
+    for cpus, workers in ((2, 2), (5, 2), (12, 6), (16, 8), (128, 8)):
+        monkeypatch.setattr(frame_output.os, "sched_getaffinity", lambda pid, n=cpus: set(range(n)), raising=False)
+        assert frame_output.layer_workers("cuda:0") == workers
+        assert frame_output.layer_workers("cpu") == 0
+
+
 def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
     """The CUDA path (frame layers in worker processes, published in order), run on the CPU."""
     from pxr import Sdf

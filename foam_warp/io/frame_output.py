@@ -9,7 +9,7 @@ time to the frame. So nothing names a frame whose files are not complete, and af
 root and the records end at the last complete frame (a kill between the append and the root's
 rename leaves the records one frame ahead; both name complete files).
 
-On CUDA the frame layers are built and exported by ``LAYER_WORKERS`` worker processes, several
+On CUDA the frame layers are built and exported by worker processes (:func:`layer_workers`), several
 frames at once: pxr holds the GIL while it converts arrays and exports a layer (tens of ms per
 million particles), which in the simulation's process would stall the thread that launches the
 simulation's kernels. The writer thread copies the frame's arrays out of the snapshot into one
@@ -25,6 +25,7 @@ the writer thread publishes every frame before one, then a checkpoint thread sav
 from __future__ import annotations
 
 import collections
+import os
 import time
 from pathlib import Path
 
@@ -34,8 +35,9 @@ from .exr import MAP_CHANNELS
 from .manifest import RECORDS, append_record
 from .writer import BackgroundWriter, HostSnapshots
 
-LAYER_WORKERS = 4
-"""Worker processes writing USD frame layers on CUDA (see the module docstring)."""
+MAX_LAYER_WORKERS = 8
+"""Most worker processes writing USD frame layers on CUDA (see the module docstring and
+:func:`layer_workers`)."""
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
 """USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
 WATER_ARRAYS = ("positions", "velocities", "ids", "accelerations")
@@ -58,10 +60,13 @@ def water_arrays(sim) -> dict:
 def layer_workers(device) -> int:
     """Worker processes for the USD frame layers of a run on ``device`` (a Warp device or its
     name, ``cpu`` / ``cuda:N``): the environment variable
-    ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else ``LAYER_WORKERS``
-    on a GPU and none on the CPU."""
-    import os
+    ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else on a GPU half the
+    CPUs this process may use, from 2 to ``MAX_LAYER_WORKERS``, and none on the CPU.
 
+    A paper-scale layer (1.6M water particles) costs pxr about 180 ms of one core (numpy to
+    ``Vt`` conversion 83 ms, export 80 ms; H200 host, ``benchmarks.writer_layer``), and four
+    workers wrote one every 63 ms there, slower than the 42 ms frame: the layers need about
+    eight cores to keep up with the simulation."""
     value = os.environ.get("FOAM_WARP_LAYER_WORKERS")
     if value is not None:
         try:
@@ -71,7 +76,10 @@ def layer_workers(device) -> int:
 
             raise UserError(f"FOAM_WARP_LAYER_WORKERS: expected a whole number, got {value!r}") from None
     is_cuda = device.startswith("cuda") if isinstance(device, str) else device.is_cuda
-    return LAYER_WORKERS if is_cuda else 0
+    if not is_cuda:
+        return 0
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 2)
+    return max(2, min(MAX_LAYER_WORKERS, cpus // 2))
 
 
 def per_frame_files(output, name: str, checkpoints: bool) -> list[str]:
