@@ -177,7 +177,8 @@ class MapDenoiser:
         main.wait_stream(side)
         graph = torch.cuda.CUDAGraph()
         try:
-            with torch.cuda.graph(graph, stream=side):
+            # thread-local: the writer thread may query CUDA events while this thread captures
+            with torch.cuda.graph(graph, stream=side, capture_error_mode="thread_local"):
                 self._run(*views)
         except Exception as e:  # capture is an optimisation: any failure falls back to eager
             warnings.warn(f"MapDenoiser: CUDA graph capture failed ({type(e).__name__}: {e}); running eagerly",

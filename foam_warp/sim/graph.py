@@ -42,7 +42,9 @@ class GraphCache:
                 self._warm.add(key)
                 return
             try:
-                with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+                # thread-local: the writer thread waits on its copies' events during the capture
+                with wp.ScopedCapture(device=self.device, force_module_load=False,
+                                      capture_mode=wp.CaptureMode.THREAD_LOCAL) as capture:
                     fn()
             except Exception as e:  # the work was recorded, not run: run it eagerly, now and later
                 print(f"warning: CUDA graph capture of {key[0] if isinstance(key, tuple) else key} failed "
