@@ -1,5 +1,6 @@
 """The writer thread and host snapshots (foam_warp.io.writer), the frame records and the blow-up
 guard's checks (foam_warp.guard)."""
+import collections
 import threading
 import time
 import warnings
@@ -227,3 +228,22 @@ def test_cuda_writer_reads_a_snapshot_while_the_simulation_thread_captures_a_gra
     writer.close()
     assert not errors, errors
     assert np.array_equal(got["a"], np.arange(4096, dtype=np.float32))
+
+
+def test_layer_writers_shrink_to_what_dev_shm_holds(monkeypatch):
+    """With room in /dev/shm for one block of two, one writer process starts (with a warning)."""
+    from foam_warp.io import frame_output, shm
+
+    templates = {"water.positions": wp.empty(1000, dtype=wp.vec3, device="cpu")}
+    size = 12000 + 64
+    monkeypatch.setattr(shm, "shared_memory_room", lambda: int(1.5 * size))
+    outputs = object.__new__(frame_output.FrameOutputs)
+    outputs._pool, outputs._all_blocks, outputs._blocks = None, [], collections.deque()
+    with pytest.warns(RuntimeWarning, match="room for 1 of 2"):
+        started = outputs._start_workers(2, templates)
+    try:
+        assert started == 1 and len(outputs._all_blocks) == 1 and outputs._all_blocks[0].shm.size >= size
+    finally:
+        outputs._pool.shutdown(wait=True)
+        for b in outputs._all_blocks:
+            b.close()

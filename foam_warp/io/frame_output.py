@@ -136,7 +136,7 @@ class FrameOutputs:
         self._all_blocks: list = []
         workers = layer_workers(self.device) if self.usd is not None else 0
         if workers:
-            self._start_workers(workers, templates)
+            workers = self._start_workers(workers, templates)
         self._max_inflight = max(workers, 1)
         self._inflight: collections.deque = collections.deque()   # (frame, layer future or None, record, t0, block)
         if resume_frame is not None:   # after the root stopped naming the frames past the checkpoint
@@ -151,9 +151,10 @@ class FrameOutputs:
         self.write_ms: list[float] = []
         """Per frame, ms from the writer thread taking the frame to publishing it."""
 
-    def _start_workers(self, workers: int, templates: dict) -> None:
-        """The layer-writing processes and one shared-memory block per process (sized for the
-        particle arrays at capacity); none, and the layers written here, if shared memory fails."""
+    def _start_workers(self, workers: int, templates: dict) -> int:
+        """Starts the layer-writing processes, one shared-memory block each (sized for the particle
+        arrays at capacity), as many of ``workers`` as ``/dev/shm`` has room for; none, and the
+        layers written here, if not one fits or shared memory fails. Returns how many started."""
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -164,8 +165,16 @@ class FrameOutputs:
         size = sum(a.capacity for k, a in templates.items() if k.startswith(("water.", "foam."))) + 64 * len(templates)
         try:
             room = shared_memory_room()
-            if room < 1.1 * workers * size:   # a tmpfs past its size kills the process (SIGBUS)
-                raise OSError(f"{room / 2**20:.0f} MiB free in /dev/shm, {workers * size / 2**20:.0f} MiB needed")
+            fit = int(room // (1.1 * size))   # a tmpfs past its size kills the process (SIGBUS)
+            if fit < 1:
+                raise OSError(f"{room / 2**20:.0f} MiB free in /dev/shm, {size / 2**20:.0f} MiB needed")
+            if fit < workers:
+                import warnings
+
+                warnings.warn(f"/dev/shm has room for {fit} of {workers} USD writer processes "
+                              f"({room / 2**20:.0f} MiB free, {size / 2**20:.0f} MiB each); using {fit}",
+                              RuntimeWarning, stacklevel=3)
+                workers = fit
             self._all_blocks = [SharedBlock(size) for _ in range(workers)]
         except OSError as e:
             import warnings
@@ -175,12 +184,13 @@ class FrameOutputs:
             for b in self._all_blocks:
                 b.close()
             self._all_blocks = []
-            return
+            return 0
         self._blocks.extend(self._all_blocks)
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=ignore_signals)
         for _ in range(workers):   # every worker starts (and imports pxr) now, not at the first frames
             self._pool.submit(time.sleep, 0)
+        return workers
 
     def _open_usd(self, resume_frame):
         from .usd import UsdWriter
