@@ -12,7 +12,7 @@ T0=$(date +%s); L="$OUT"/log.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
 has() { [[ "$STEPS" == *" $1 "* ]]; }
 if has tests; then
-timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py tests/test_writer.py > "$OUT"/tests.txt 2>&1; el tests $?
+timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py tests/test_writer.py tests/test_benchmarks.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
 fi
 has paper && { timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame_two*,frame_dam*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?; }

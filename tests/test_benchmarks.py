@@ -216,3 +216,26 @@ def test_newton_peer_ours_side_and_missing_newton(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_newton)
     (peer,) = newton_peer.newton_peer("cpu", ours, frames=2, warmup=1)
     assert "newton not installed" in peer["skipped"]
+
+
+def test_writer_layer_parts_and_pool_pace(tmp_path):
+    """benchmarks.writer_layer at toy size: every part is timed and each pool size wrote its layers."""
+    from benchmarks import writer_layer
+
+    r = writer_layer.bench(3000, repeat=1, frames=2, worker_counts=[1, 2], out_dir=str(tmp_path))
+    assert all(r[k] > 0 for k in ("shm_put_ms", "convert_ms", "export_ms", "layer_ms", "layer_mb", "disk_mb_s"))
+    assert [p["workers"] for p in r["pool"]] == [1, 2] and all(p["ms_per_layer"] > 0 for p in r["pool"])
+
+
+def test_kernel_breakdown_of_a_tiny_scene(device):
+    """benchmarks.kernel_breakdown: on CUDA it sees the step's kernels (transfers among them); on the
+    CPU Warp's activity timing sees none, and the eager frame time is still reported."""
+    from benchmarks import kernel_breakdown
+
+    r = kernel_breakdown.breakdown("dam_break", ["domain.resolution=12", "screen.resolution=[40, 30]",
+                                                 "denoiser.kind=adaptive"], frames=1, warmup=1, device=device)
+    assert r["eager_wall_ms_per_frame"] > 0 and r["particles"] > 0
+    if device.startswith("cuda"):
+        names = " ".join(k["name"] for k in r["kernels"])
+        assert r["kernel_ms_per_frame"] > 0 and any(s in names for s in ("p2g", "g2p", "gather", "advect"))
+    assert "| kernel |" in kernel_breakdown.markdown(r)
