@@ -3,8 +3,11 @@
 Runs ``--warmup`` frames of a scene (outputs off), then ``--frames`` frames with the step's CUDA
 graph off (eager launches, so that Warp's activity timing sees every kernel; the torch denoiser's
 kernels are not Warp's and show only in the frame's wall time) under ``wp.timing_begin``. Reports,
-per Warp kernel (and memcpy / memset), milliseconds and launches per frame, sorted, with the
-frame's eager wall time beside their sum; writes JSON and a markdown table.
+per Warp kernel (and memcpy, memset and graph launch), milliseconds and launches per frame,
+sorted, with the frame's eager wall time beside their sum; writes JSON and a markdown table.
+Outside the step's graph the pressure projection still runs as a graph of its own
+(``PressureSolver.project``), so it shows as one graph entry; ``benchmarks.mg_sweep`` splits a
+solve by kernel.
 
     python -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5 \
         --out results/kernels_dam128.json
@@ -34,7 +37,7 @@ def breakdown(scene_name: str, overrides: list[str], frames: int, warmup: int, d
     sim.solver.graphs.enabled = False
     sim.advance_frame()   # one eager frame first: loads whatever the eager path launches
     wp.synchronize_device(device)
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
     t0 = time.perf_counter()
     records = [sim.advance_frame() for _ in range(frames)]
     wp.synchronize_device(device)
