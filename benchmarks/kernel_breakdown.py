@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import time
 from pathlib import Path
 
@@ -87,11 +86,11 @@ def main(argv=None) -> None:
     text = markdown(result)
     print(text)
     if args.out:
-        from foam_warp.io.atomic import atomic_write_text
+        from foam_warp.io.atomic import atomic_write_json, atomic_write_text
 
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out, json.dumps(result, indent=2) + "\n")
+        atomic_write_json(out, result)
         atomic_write_text(out.with_suffix(".md"), text)
 
 

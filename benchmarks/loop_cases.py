@@ -21,7 +21,6 @@ writer time per frame over frames 10-60 and over the last 50 frames.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
@@ -150,13 +149,9 @@ def main(argv=None) -> None:
     else:
         result = bench_flat(args.frames or 2000, out_dir=args.out_dir)
     result["warp"] = wp.__version__
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        from foam_warp.io.atomic import atomic_write_text
+    from benchmarks.report import emit_json
 
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.out, text + "\n")
+    emit_json(result, args.out)
 
 
 if __name__ == "__main__":

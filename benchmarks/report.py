@@ -12,7 +12,16 @@ import argparse
 import json
 from pathlib import Path
 
-from foam_warp.io.atomic import atomic_write_text
+from foam_warp.io.atomic import atomic_write_json, atomic_write_text
+
+
+def emit_json(result: dict, out: str | Path | None) -> None:
+    """Prints a benchmark's result as JSON and, when ``out`` is given, writes it there atomically
+    (the stand-alone benchmarks' ``--out``)."""
+    print(json.dumps(result, indent=2))
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out, result)
 
 
 def fmt(v, digits: int = 3) -> str:

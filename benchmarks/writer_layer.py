@@ -19,7 +19,6 @@ frame is 1.6M), on this machine's CPU and disk, medians of ``--repeat`` frames:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import tempfile
@@ -122,17 +121,11 @@ def main(argv=None) -> None:
     parser.add_argument("--out-dir", default=None, help="folder on the disk to measure (default: a temporary folder)")
     parser.add_argument("--out", default=None, help="write the result JSON here too")
     args = parser.parse_args(argv)
+    from benchmarks.report import emit_json
     from foam_warp.io.frame_output import layer_workers
 
     counts = args.workers or sorted({4, layer_workers("cuda:0")})
-    result = bench(args.particles, args.repeat, args.frames, counts, args.out_dir)
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        from foam_warp.io.atomic import atomic_write_text
-
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.out, text + "\n")
+    emit_json(bench(args.particles, args.repeat, args.frames, counts, args.out_dir), args.out)
 
 
 if __name__ == "__main__":

@@ -81,12 +81,12 @@ def simulation_arrays(sim) -> dict[str, wp.array]:
     return out
 
 
-def live_counts(sim, record: dict) -> dict[str, int]:
-    """Arrays of :func:`simulation_arrays` saved only up to their live count: the water's and the
-    foam's particle arrays (the slots past ``particles`` and ``foam_count`` are free and no kernel
-    reads them; at paper scale the 2M foam slots are mostly free), from the frame ``record``."""
+def live_counts(sim, arrays: dict[str, wp.array], record: dict) -> dict[str, int]:
+    """Those of ``arrays`` (:func:`simulation_arrays`) saved only up to their live count: the
+    water's and the foam's particle arrays (the slots past ``particles`` and ``foam_count`` are
+    free and no kernel reads them; at paper scale the 2M foam slots are mostly free), from the
+    frame ``record``."""
     out = {}
-    arrays = simulation_arrays(sim)
     particle_sets = [("water.", sim.solver.water.capacity, int(record["particles"]))]
     if sim.foam is not None:
         particle_sets.append(("foam.foam.", sim.foam.foam.capacity, int(record["foam"]["foam_count"])))
@@ -146,8 +146,9 @@ def restore(sim, path: Path) -> int:
         raise UserError(f"{path}: checkpoint does not match this simulation (missing {missing[:5]}, "
                         f"unexpected {extra[:5]})")
     heads = {}
-    for name, a in arrays.items():
-        host_shape, dtype = a.numpy().shape, a.numpy().dtype
+    for name, a in arrays.items():   # the host layout of each array, without reading it back
+        host_shape = tuple(a.shape) + tuple(getattr(a.dtype, "_shape_", ()))
+        dtype = np.dtype(wp.dtype_to_numpy(getattr(a.dtype, "_wp_scalar_type_", a.dtype)))
         got = stored[name]
         head = got.shape[1:] == host_shape[1:] and got.shape[0] <= host_shape[0] and a.ndim == 1
         if got.dtype != dtype or not (got.shape == host_shape or head):

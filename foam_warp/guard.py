@@ -24,7 +24,6 @@ import math
 import warnings
 
 import numpy as np
-import warp as wp
 
 from .kernels import health as health_kernels
 from .sim.solver import MAX_SUBSTEPS

@@ -246,7 +246,7 @@ class FrameOutputs:
             self._ckpt_writer = BackgroundWriter(depth=1, name="foam_warp-checkpoint")
         snap = self._ckpt_snapshots.acquire(self._ckpt_writer)
         try:
-            counts = live_counts(self.sim, record)
+            counts = live_counts(self.sim, arrays, record)
             snap.fill({k: (a, counts.get(k)) for k, a in arrays.items()}, self.device)
         except BaseException:
             self._ckpt_snapshots.release(snap)

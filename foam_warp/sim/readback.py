@@ -28,7 +28,6 @@ class Readback:
         self._base = wp.zeros(-(-capacity_bytes // 8), dtype=wp.int64, device=self.device)
         self._used = 0
         self._parts: dict[int, tuple[int, int, np.dtype]] = {}   # view ptr -> (offset, count, numpy dtype)
-        self._views: list[wp.array] = []
         self._host: np.ndarray | None = None
         self._marked = True
         self.reads = 0
@@ -43,7 +42,6 @@ class Readback:
         if end > self._base.size * 8:
             raise ValueError(f"frame statistics need {end} bytes, more than the readback's {self._base.size * 8}")
         view = wp.array(ptr=self._base.ptr + offset, dtype=dtype, shape=(count,), device=self.device)
-        self._views.append(view)
         self._parts[view.ptr] = (offset, count, np_dtype)
         self._used = end
         self._marked = True
