@@ -5,12 +5,16 @@
 # writer figure with and without checkpoints; per-kernel breakdowns; the re-run timing; the MG sweep.
 # OUT=folder for the results. STEPS=the steps to run, in this order (default: all of them):
 #   tests paper layer loop loop_nockpt kernels_tb kernels_dam newton rerun mg
+# and, only when named: suite_paper (the whole paper suite, the Newton peer included, with plots),
+# suite_full (the full suite without the Newton peer, with plots). LEFT=seconds the whole may take:
+# a step that would start with less than 20 s left is skipped, and the suites get what is left.
 OUT="${OUT:-results/gpu_verify}"; mkdir -p "$OUT"; export PYTHONUNBUFFERED=1
 STEPS=" ${STEPS:-tests paper layer loop loop_nockpt kernels_tb kernels_dam newton rerun mg} "
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; df -h /dev/shm | tail -1
 T0=$(date +%s); L="$OUT"/log.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
-has() { [[ "$STEPS" == *" $1 "* ]]; }
+left() { echo $(( ${LEFT:-100000} - ($(date +%s)-T0) )); }
+has() { [[ "$STEPS" == *" $1 "* ]] && { [ $(left) -ge 20 ] || { echo "$1 skipped: $(left)s left" | tee -a $L; false; }; }; }
 if has tests; then
 timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py tests/test_writer.py tests/test_benchmarks.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
@@ -35,4 +39,6 @@ for k in ("/tmp/tb", "/tmp/tb2"):
 PY
 fi
 has mg && { timeout 25 python3 -m benchmarks.mg_sweep --device cuda --res 150 --configs default --repeat 5 --out "$OUT"/mg_default.json >> $L 2>&1; el mg $?; }
+has suite_paper && { timeout $(( $(left) < 300 ? $(left) : 300 )) python3 -m benchmarks.run --device cuda --suite paper --out "$OUT"/suite_paper.json >> $L 2>&1; el suite_paper $?; }
+has suite_full && { timeout $(( $(left) < 240 ? $(left) : 240 )) python3 -m benchmarks.run --device cuda --suite full --cases 'p2g*,g2p*,pressure*,splat*,step*,usd*,curvature*,denoise*,filter*,foam*,frame_two*,frame_dam*' --out "$OUT"/suite_full.json >> $L 2>&1; el suite_full $?; }
 grep -v "^\s*$" $L | grep -v "it/s\]\|frame/s\]" | tail -80
