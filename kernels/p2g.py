@@ -192,17 +192,28 @@ def place_kernel(
 
 @wp.kernel
 def order_cells_kernel(cell_start: wp.array[wp.int32], sort_index: wp.array[wp.int32]):
-    """Insertion sort of each cell's particle indices: a stable order whatever the atomics did."""
+    """Shell sort (Knuth's gaps 1, 4, 13, 40, ...) of each cell's particle indices: ascending, so a
+    stable order whatever the atomics did. A cell holds about 8 particles (one pass of insertion
+    sort), but particles pushed out of a wall can pile up in one cell by the hundreds, where an
+    insertion sort's k^2 steps held up a whole launch (35 ms a frame of the 128^3 dam break)."""
     c = wp.tid()
     begin = cell_start[c]
     end = cell_start[c + 1]
-    for i in range(begin + 1, end):
-        v = sort_index[i]
-        j = i - 1
-        while j >= begin and sort_index[j] > v:
-            sort_index[j + 1] = sort_index[j]
-            j -= 1
-        sort_index[j + 1] = v
+    h = int(1)
+    while 3 * h + 1 < end - begin:
+        h = 3 * h + 1
+    while h >= 1:
+        for i in range(begin + h, end):
+            v = sort_index[i]
+            j = i - h
+            while j >= begin:
+                u = sort_index[j]
+                if u <= v:
+                    break
+                sort_index[j + h] = u
+                j -= h
+            sort_index[j + h] = v
+        h = h // 3
 
 
 @wp.kernel
@@ -233,7 +244,7 @@ def sort_by_cell(particle_x, particle_v, particle_affine, particle_count, lower,
 
     A counting sort: the cell and arrival slot of every particle, an exclusive scan of the cell
     counts, each particle placed at its cell's start plus its slot, then each cell's indices put
-    in ascending order (cells hold a handful of particles), so the order is the stable one and
+    in ascending order (a Shell sort per cell), so the order is the stable one and
     the same run after run. Nothing here allocates memory (``scan_temp``: the scan's scratch,
     ``wp.utils.array_scan_temp_storage_size`` bytes, None on the CPU), so it can run inside a
     conditional CUDA graph node (the substep loop).

@@ -97,10 +97,13 @@ def test_p2g_matches_numpy(device, apic, method):
         np.testing.assert_array_equal(old.numpy(), face.numpy())
 
 
-def test_sort_by_cell_bins_live_particles_stably(device):
+@pytest.mark.parametrize("pile", [0, 150])
+def test_sort_by_cell_bins_live_particles_stably(device, pile):
+    """``pile``: that many particles in one cell, every other one (as particles pushed out of a wall pile up)."""
     rng = np.random.default_rng(7)
     n = 400
     x = rng.uniform(np.asarray(GRID.lower) - 0.3 * GRID.dx, np.asarray(GRID.upper) + 0.3 * GRID.dx, (n, 3))
+    x[: 2 * pile : 2] = np.asarray(GRID.lower) + GRID.dx * rng.uniform(0.1, 0.9, (pile, 3))
     v = rng.normal(size=(n, 3))
     water, fields, scratch = make_state(GRID, x, v, device)
     live = n - 37

@@ -68,6 +68,23 @@ def test_error_is_raised_on_the_submitting_thread_and_later_jobs_are_dropped():
     assert done == [] and released == ["a", "b"]   # snapshots go back even when a job is dropped
 
 
+def test_idle_work_runs_on_the_writer_thread_between_jobs_and_its_error_is_the_writers():
+    calls = []
+    w = BackgroundWriter(idle=lambda: calls.append(threading.current_thread().name))
+    time.sleep(0.35)                 # no job: the idle callback runs every poll
+    w.submit(lambda: None)
+    w.close()
+    assert len(calls) >= 2 and set(calls) == {"foam_warp-writer"}
+
+    def fail():
+        raise OSError(5, "Input/output error")
+    w = BackgroundWriter(idle=fail)
+    time.sleep(0.25)
+    assert w.stopped                 # the error stopped it (its thread waits only for close)
+    with pytest.raises(WriterError, match="Input/output error"):
+        w.close()
+
+
 def test_snapshots_copy_the_device_state(device):
     src = wp.array(np.arange(30, dtype=np.float32).reshape(10, 3), dtype=wp.vec3, device=device)
     image = wp.array(np.arange(24, dtype=np.uint8).reshape(2, 4, 3), dtype=wp.uint8, device=device)
@@ -164,10 +181,13 @@ def test_layer_worker_processes_write_the_same_frames(tmp_path, monkeypatch):
     for workers in (0, 2):
         monkeypatch.setenv("FOAM_WARP_LAYER_WORKERS", str(workers))
         out = tmp_path / f"w{workers}"
-        sim = Simulation(load_scene(scene_path, [f"output.dir={out}"]), scene_path=scene_path, device="cpu")
+        # a checkpoint every frame: each waits for its frame's layer without holding up the next frames
+        sim = Simulation(load_scene(scene_path, [f"output.dir={out}", "output.checkpoint_every=1"]),
+                         scene_path=scene_path, device="cpu")
         sim.run()
         recs = manifest.read_records(out / manifest.RECORDS)
         assert [r["frame"] for r in recs] == list(range(1, 7))
+        assert [p.name for p in (out / "checkpoints").iterdir()] == ["0006.npz"]
         assert Sdf.Layer.OpenAsAnonymous(str(out / "tank.usda")).endTimeCode == 6
         layers[workers] = [Sdf.Layer.OpenAsAnonymous(str(out / "frames" / f"{f:04d}.usdc")) for f in range(1, 7)]
     from foam_warp.io import shm

@@ -19,13 +19,15 @@ complete. Without shared memory (an OSError creating it) the writer thread write
 where the simulation runs its kernels on the cores the workers would need, the writer thread
 writes the layers itself.
 
-Checkpoints (``submit_checkpoint``) go through the same queue, after the frame they belong to;
-the writer thread publishes every frame before one, then a checkpoint thread saves it.
+Checkpoints (``submit_checkpoint``) go to a thread of their own, which saves one once every frame up
+to it is published (the writer thread publishes finished layers whenever it is idle), while the
+frames after it go on being written.
 """
 from __future__ import annotations
 
 import collections
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -145,7 +147,8 @@ class FrameOutputs:
             remove_run_files(self.out_dir, earlier_run(self.out_dir) or {}, after_frame=resume_frame,
                              keep_usd_frames=True)
         self.snapshots = HostSnapshots(templates, self.device)
-        self.writer = BackgroundWriter()
+        self._published = threading.Condition()   # notified as last_published moves
+        self.writer = BackgroundWriter(idle=lambda: self._publish(0))   # when idle, publishes finished layers
         self._ckpt_snapshots = self._ckpt_writer = None   # made at the first checkpoint
         self.last_published = resume_frame or 0
         self.write_ms: list[float] = []
@@ -251,19 +254,20 @@ class FrameOutputs:
         except BaseException:
             self._ckpt_snapshots.release(snap)
             raise
-        self.writer.submit(self._checkpoint, self.sim.frame, snap, host_state(self.sim))
-
-    def _checkpoint(self, frame: int, snap, scalars: dict) -> None:
-        """On the writer thread: publishes every frame up to ``frame`` first, so that a checkpoint
-        on disk always follows complete frames (``--resume`` keeps them), then hands the snapshot
-        to the checkpoint thread."""
-        self._publish(None)
-        self._ckpt_writer.submit(self._save_checkpoint, frame, snap, scalars,
+        self._ckpt_writer.submit(self._save_checkpoint, self.sim.frame, snap, host_state(self.sim),
                                  on_done=lambda: self._ckpt_snapshots.release(snap))
 
     def _save_checkpoint(self, frame: int, snap, scalars: dict) -> None:
+        """On the checkpoint thread: waits until every frame up to ``frame`` is published, so that
+        a checkpoint on disk always follows complete frames (``--resume`` keeps them), while the
+        writer thread goes on with the frames after it; none is saved if the writer stopped first."""
         from ..checkpoint import write_checkpoint
 
+        with self._published:
+            while self.last_published < frame:
+                if self.writer.stopped:
+                    return
+                self._published.wait(0.1)
         write_checkpoint(self.out_dir, frame, {k: snap.view(k) for k in snap.buffers} | scalars)
 
     def close(self) -> None:
@@ -318,22 +322,37 @@ class FrameOutputs:
 
     def _publish(self, at_least: int | None) -> None:
         """Publishes the oldest frames whose layers are complete, waiting for the oldest
-        ``at_least`` of them (None: all, at close): the record first, then the root's end time."""
+        ``at_least`` of them (None: all, at close): their records first (one append), then the
+        root's end time (one rewrite): a few fsyncs per call, however many frames it publishes."""
+        done = []
         while self._inflight:
             frame, layer, record, t0, block = self._inflight[0]
             if layer is not None:
                 if at_least is not None and at_least <= 0 and not layer.done():
-                    return
-                layer.result()          # a worker's error is the writer's error
+                    break
+                try:
+                    layer.result()          # a worker's error is the writer's error
+                except BaseException:
+                    self._publish_done(done)   # the frames before it are complete: publish them
+                    raise
                 self._blocks.append(block)
             self._inflight.popleft()
-            append_record(self.records_path, record)
-            if self.usd is not None:
-                self.usd.publish(frame)
-            self.last_published = frame
-            self.write_ms.append((time.perf_counter() - t0) * 1e3)
+            done.append((frame, record, t0))
             if at_least is not None:
                 at_least -= 1
+        self._publish_done(done)
+
+    def _publish_done(self, done: list) -> None:
+        if not done:
+            return
+        append_record(self.records_path, *(record for _, record, _ in done))
+        if self.usd is not None:
+            self.usd.publish(*(frame for frame, _, _ in done))
+        with self._published:
+            self.last_published = done[-1][0]
+            self._published.notify_all()
+        now = time.perf_counter()
+        self.write_ms.extend((now - t0) * 1e3 for _, _, t0 in done)
 
     @staticmethod
     def _water(snap) -> dict:

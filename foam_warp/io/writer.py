@@ -101,8 +101,10 @@ class HostSnapshots:
 class BackgroundWriter:
     """One thread running submitted jobs (callables) in order; at most ``depth`` wait."""
 
-    def __init__(self, depth: int = QUEUE_DEPTH, name: str = "foam_warp-writer"):
+    def __init__(self, depth: int = QUEUE_DEPTH, name: str = "foam_warp-writer", idle: Callable | None = None):
+        """``idle``: called on the thread every ``_POLL_S`` while no job waits (its error is the writer's)."""
         self._jobs: queue.Queue = queue.Queue(maxsize=depth)
+        self._idle = idle
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
@@ -110,7 +112,15 @@ class BackgroundWriter:
 
     def _loop(self) -> None:
         while True:
-            job = self._jobs.get()
+            try:
+                job = self._jobs.get(timeout=_POLL_S) if self._idle is not None else self._jobs.get()
+            except queue.Empty:
+                try:
+                    if self._error is None:
+                        self._idle()
+                except BaseException as e:  # noqa: BLE001 - handed to the main thread
+                    self._error = e
+                continue
             if job is None:
                 return
             fn, args, on_done = job
@@ -126,6 +136,11 @@ class BackgroundWriter:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def stopped(self) -> bool:
+        """Whether the thread stopped on an error or has ended (after :meth:`close`)."""
+        return self._error is not None or not self._thread.is_alive()
 
     def check(self) -> None:
         """Raises :class:`WriterError` (from the writer's exception) if the writer stopped on one."""

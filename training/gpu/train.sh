@@ -15,11 +15,12 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
 # WEIGHTS: the flicker weights trained (run names w02, w05, w1 for 0.02, 0.05, 0.1); TRAIN_DNCNN=0: no DnCNN run,
 # the evaluation's DnCNN is then DNCNN (default training/report/dncnn.pt, the long-trained baseline).
+# PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
 W=(${WEIGHTS:-0.02 0.05 0.1}); NAMES=(); for w in "${W[@]}"; do NAMES+=("w${w#0.}"); done
 if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
 for i in "${!W[@]}"; do
-  python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset fast --temporal \
+  python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset ${PRESET:-fast} --temporal \
     --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
 done
 [ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
