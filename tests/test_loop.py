@@ -144,9 +144,11 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
 def test_terminated_run_ends_at_its_last_frame(tmp_path, sig, code, word):
     proc = start(DAM, *SMALL, "--frames", 200, "--out", "run", cwd=tmp_path)
     wait_for_records(proc, tmp_path / "run", 3)
+    status = Path(f"/proc/{proc.pid}/status")   # the signal masks, should the signal be lost
+    masks = [l for l in status.read_text().splitlines() if l.startswith("Sig")] if status.exists() else []
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == code, err
+    assert proc.returncode == code, (masks, err)
     assert word in err and "Traceback" not in err
     last = records(tmp_path / "run")[-1]["frame"]
     assert root_end(tmp_path / "run", "dam_break") == last < 200

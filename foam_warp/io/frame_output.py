@@ -4,8 +4,9 @@
 maps and preview image, when written) into a free host snapshot (:mod:`foam_warp.io.writer`) and
 queues the frame. The writer thread then writes, for each frame in order, ``maps/NNNN.exr`` and
 its ``_D``/``_F`` PNGs, ``preview/NNNN.png`` and ``frames/NNNN.usdc``, each atomically; when they
-are all complete it appends the frame's record to ``frames.jsonl`` and moves the USD root's end
-time to the frame. So nothing names a frame whose files are not complete, and after a crash the
+are all complete it hands the frame to the publisher thread, which appends the frame's record to
+``frames.jsonl`` and moves the USD root's end time to the frame (each flushed to disk, off the
+thread that feeds the layer workers). So nothing names a frame whose files are not complete, and after a crash the
 root and the records end at the last complete frame (a kill between the append and the root's
 rename leaves the records one frame ahead; both name complete files).
 
@@ -14,14 +15,13 @@ frames at once: pxr holds the GIL while it converts arrays and exports a layer (
 million particles), which in the simulation's process would stall the thread that launches the
 simulation's kernels. The writer thread copies the frame's arrays out of the snapshot into one
 shared-memory block per worker (:mod:`foam_warp.io.shm`; a pipe would take hundreds of ms per
-frame), hands the block to a worker and publishes the frames strictly in order as their layers
-complete. Without shared memory (an OSError creating it) the writer thread writes the layers. On the CPU,
+frame), hands the block to a worker and passes the frames on to the publisher strictly in order as
+their layers complete (and, when it has nothing else to do, every 0.1 s). Without shared memory (an OSError creating it) the writer thread writes the layers. On the CPU,
 where the simulation runs its kernels on the cores the workers would need, the writer thread
 writes the layers itself.
 
 Checkpoints (``submit_checkpoint``) go to a thread of their own, which saves one once every frame up
-to it is published (the writer thread publishes finished layers whenever it is idle), while the
-frames after it go on being written.
+to it is published, while the frames after it go on being written.
 """
 from __future__ import annotations
 
@@ -148,7 +148,8 @@ class FrameOutputs:
                              keep_usd_frames=True)
         self.snapshots = HostSnapshots(templates, self.device)
         self._published = threading.Condition()   # notified as last_published moves
-        self.writer = BackgroundWriter(idle=lambda: self._publish(0))   # when idle, publishes finished layers
+        self._publisher = BackgroundWriter(depth=64, name="foam_warp-publisher")
+        self.writer = BackgroundWriter(idle=lambda: self._reap(0))   # when idle, hands on finished layers
         self._ckpt_snapshots = self._ckpt_writer = None   # made at the first checkpoint
         self.last_published = resume_frame or 0
         self.write_ms: list[float] = []
@@ -265,7 +266,7 @@ class FrameOutputs:
 
         with self._published:
             while self.last_published < frame:
-                if self.writer.stopped:
+                if self.writer.failed or self._publisher.stopped:   # nothing more will be published
                     return
                 self._published.wait(0.1)
         write_checkpoint(self.out_dir, frame, {k: snap.view(k) for k in snap.buffers} | scalars)
@@ -276,14 +277,18 @@ class FrameOutputs:
         try:
             if not self.writer.closed:
                 try:
-                    self.writer.submit(self._publish, None)
+                    self.writer.submit(self._reap, None)
                 finally:
                     try:
                         self.writer.close()
                     finally:
-                        if self._ckpt_writer is not None:
-                            self._ckpt_writer.close()
+                        try:
+                            self._publisher.close()
+                        finally:
+                            if self._ckpt_writer is not None:
+                                self._ckpt_writer.close()
             self.writer.check()
+            self._publisher.check()
         finally:
             if self._pool is not None:
                 self._pool.shutdown(wait=True, cancel_futures=True)
@@ -294,6 +299,16 @@ class FrameOutputs:
 
     # --- on the writer thread ---
     def _write(self, frame: int, snap, transforms: list, record: dict) -> None:
+        try:
+            self._write_frame(frame, snap, transforms, record)
+        except BaseException:
+            try:   # the frames before this one whose files complete are published first
+                self._reap(None)
+            except BaseException:  # noqa: BLE001 - the first error is the one reported
+                pass
+            raise
+
+    def _write_frame(self, frame: int, snap, transforms: list, record: dict) -> None:
         t0 = time.perf_counter()
         if self.output.maps:
             self._write_maps(frame, {c: snap.view(f"map_{c}") for c in MAP_CHANNELS})
@@ -310,7 +325,7 @@ class FrameOutputs:
                 from .usd_layer import write_shared_frame_layer
 
                 while not self._blocks:
-                    self._publish(1)
+                    self._reap(1)
                 block = self._blocks.popleft()
                 arrays = {f"water.{k}": v for k, v in water.items()}
                 arrays |= {f"foam.{k}": v for k, v in (foam or {}).items()}
@@ -318,41 +333,35 @@ class FrameOutputs:
                 layer = self._pool.submit(write_shared_frame_layer, self.usd.layer_spec, frame, block.name, layout,
                                           transforms)
         self._inflight.append((frame, layer, record, t0, block))
-        self._publish(len(self._inflight) - self._max_inflight)
+        self._reap(len(self._inflight) - self._max_inflight)
 
-    def _publish(self, at_least: int | None) -> None:
-        """Publishes the oldest frames whose layers are complete, waiting for the oldest
-        ``at_least`` of them (None: all, at close): their records first (one append), then the
-        root's end time (one rewrite): a few fsyncs per call, however many frames it publishes."""
-        done = []
+    def _reap(self, at_least: int | None) -> None:
+        """Hands the oldest frames whose layers are complete to the publisher thread (in order,
+        freeing their shared-memory blocks), waiting for the oldest ``at_least`` of them (None:
+        all, at close). A worker's error is raised here, after the frames before it are handed on."""
         while self._inflight:
             frame, layer, record, t0, block = self._inflight[0]
             if layer is not None:
                 if at_least is not None and at_least <= 0 and not layer.done():
                     break
-                try:
-                    layer.result()          # a worker's error is the writer's error
-                except BaseException:
-                    self._publish_done(done)   # the frames before it are complete: publish them
-                    raise
+                layer.result()
                 self._blocks.append(block)
             self._inflight.popleft()
-            done.append((frame, record, t0))
+            self._publisher.submit(self._publish, frame, record, t0)
             if at_least is not None:
                 at_least -= 1
-        self._publish_done(done)
 
-    def _publish_done(self, done: list) -> None:
-        if not done:
-            return
-        append_record(self.records_path, *(record for _, record, _ in done))
+    # --- on the publisher thread ---
+    def _publish(self, frame: int, record: dict, t0: float) -> None:
+        """Publishes a complete frame: its record first, then the root's end time (each flushed
+        to disk; here, so that those fsyncs never hold up the feeding of the layer workers)."""
+        append_record(self.records_path, record)
         if self.usd is not None:
-            self.usd.publish(*(frame for frame, _, _ in done))
+            self.usd.publish(frame)
         with self._published:
-            self.last_published = done[-1][0]
+            self.last_published = frame
             self._published.notify_all()
-        now = time.perf_counter()
-        self.write_ms.extend((now - t0) * 1e3 for _, _, t0 in done)
+        self.write_ms.append((time.perf_counter() - t0) * 1e3)
 
     @staticmethod
     def _water(snap) -> dict:

@@ -141,12 +141,11 @@ def read_manifest(path: str | Path) -> dict | None:
     return doc
 
 
-def append_record(path: str | Path, *records: dict) -> None:
-    """Appends each of ``records`` as one line of strict JSON to ``path`` and flushes them to disk
-    (one write and one fsync for all)."""
-    text = "".join(json.dumps(to_jsonable(r), allow_nan=False) + "\n" for r in records)
+def append_record(path: str | Path, record: dict) -> None:
+    """Appends ``record`` as one line of strict JSON to ``path`` and flushes it to disk."""
+    line = json.dumps(to_jsonable(record), allow_nan=False) + "\n"
     with open(path, "a", encoding="utf-8", newline="\n") as f:
-        f.write(text)
+        f.write(line)
         f.flush()
         os.fsync(f.fileno())
 

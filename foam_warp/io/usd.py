@@ -293,10 +293,13 @@ class UsdWriter:
         self.write_layer(frame, water, foam, solid_transforms)
         self.publish(frame)
 
-    def publish(self, *frames: int) -> None:
-        """Marks the layers of ``frames`` complete; the root's end time moves over every frame now
-        contiguous with the first (the root is rewritten once, and only when it moves)."""
-        self._pending.update(int(f) for f in frames if int(f) > self.last_complete)
+    def publish(self, frame: int) -> None:
+        """Marks ``frame``'s layer complete; the root's end time moves over every frame now
+        contiguous with the first (the root is rewritten only when it moves)."""
+        frame = int(frame)
+        if frame <= self.last_complete:
+            return
+        self._pending.add(frame)
         last = self.last_complete
         while last + 1 in self._pending:
             last += 1

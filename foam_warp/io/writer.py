@@ -138,12 +138,19 @@ class BackgroundWriter:
         return self._closed
 
     @property
+    def failed(self) -> bool:
+        """Whether a job (or the idle callback) raised: the later jobs are dropped."""
+        return self._error is not None
+
+    @property
     def stopped(self) -> bool:
         """Whether the thread stopped on an error or has ended (after :meth:`close`)."""
         return self._error is not None or not self._thread.is_alive()
 
     def check(self) -> None:
         """Raises :class:`WriterError` (from the writer's exception) if the writer stopped on one."""
+        if isinstance(self._error, WriterError):   # a writer it submits to stopped (the publisher)
+            raise self._error
         if self._error is not None:
             raise WriterError(f"writing outputs failed: {self._error}") from self._error
 
