@@ -1,5 +1,6 @@
 #!/bin/bash
-# The CUDA checks this code still owes (issues 11-13), in one command of about 8 minutes on an H100:
+# The CUDA checks of issues 11-13, in one command of about 8 minutes on an H100 (plus about 2 minutes of
+# kernel compilation on a fresh machine; the first steps have the timeouts for it):
 # CUDA tests of the step graph, fused multigrid, foam in solids, re-run, resume and readback; the
 # paper-scale targets (frames, MG, P2G; the Newton peer apart); the writer's layer parts and the
 # writer figure with and without checkpoints; per-kernel breakdowns; the re-run timing; the MG sweep.
@@ -16,12 +17,12 @@ el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a $L; }
 left() { echo $(( ${LEFT:-100000} - ($(date +%s)-T0) )); }
 has() { [[ "$STEPS" == *" $1 "* ]] && { [ $(left) -ge 20 ] || { echo "$1 skipped: $(left)s left" | tee -a $L; false; }; }; }
 if has tests; then
-timeout ${TEST_TIMEOUT:-95} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py tests/test_writer.py tests/test_benchmarks.py > "$OUT"/tests.txt 2>&1; el tests $?
+timeout ${TEST_TIMEOUT:-300} python3 -m pytest -q -rf -k "cuda and not cpu" tests/test_step_graph.py tests/test_foam_solids.py tests/test_foam_rerun.py tests/test_multigrid_fused.py tests/test_loop.py tests/test_pressure.py tests/test_temporal_denoiser.py tests/test_readback.py tests/test_writer.py tests/test_benchmarks.py > "$OUT"/tests.txt 2>&1; el tests $?
 tail -15 "$OUT"/tests.txt
 fi
-has paper && { timeout 130 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame_two*,frame_dam*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?; }
+has paper && { timeout 240 python3 -m benchmarks.run --device cuda --suite paper --cases 'frame_two*,frame_dam*,pressure_mg*,p2g*' --no-plots --out "$OUT"/cuda_paper.json >> $L 2>&1; el paper $?; }
 has layer && { timeout 60 python3 -m benchmarks.writer_layer --out "$OUT"/writer_layer.json >> $L 2>&1; el layer $?; }
-has loop && { timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?; }
+has loop && { timeout 150 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --out "$OUT"/cuda_loop.json >> $L 2>&1; el loop $?; }
 has loop_nockpt && { timeout 90 python3 -m benchmarks.loop_cases outputs --device cuda --scene two_boxes --frames 40 --set output.checkpoint_every=0 --out "$OUT"/cuda_loop_nockpt.json >> $L 2>&1; el loop_nockpt $?; }
 has kernels_tb && { timeout 60 python3 -m benchmarks.kernel_breakdown --scene two_boxes --out "$OUT"/kernels_two_boxes.json > /dev/null 2>> $L; el kernels_tb $?; }
 has kernels_dam && { timeout 60 python3 -m benchmarks.kernel_breakdown --scene dam_break --set domain.resolution=128 --set time.cfl=5.0 --warmup 15 --out "$OUT"/kernels_dam128.json > /dev/null 2>> $L; el kernels_dam $?; }

@@ -65,10 +65,10 @@ def layer_workers(device) -> int:
     ``FOAM_WARP_LAYER_WORKERS`` if set (0: the writer thread writes them), else on a GPU half the
     CPUs this process may use, from 2 to ``MAX_LAYER_WORKERS``, and none on the CPU.
 
-    A paper-scale layer (1.6M water particles) costs pxr about 180 ms of one core (numpy to
-    ``Vt`` conversion 83 ms, export 80 ms; H200 host, ``benchmarks.writer_layer``), and four
-    workers wrote one every 63 ms there, slower than the 42 ms frame: the layers need about
-    eight cores to keep up with the simulation."""
+    A paper-scale layer (1.6M water particles, 58 MB) costs pxr 210-360 ms of one core (numpy to
+    ``Vt`` conversion and export, about half each; H100 hosts, ``benchmarks.writer_layer``), and
+    eight workers write one every 61-103 ms there, about the disk's fsynced rate: more workers
+    would not be faster on such a disk."""
     value = os.environ.get("FOAM_WARP_LAYER_WORKERS")
     if value is not None:
         try:
