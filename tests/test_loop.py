@@ -31,9 +31,19 @@ def cli(*args, cwd):
                           text=True, timeout=600, env=env())
 
 
+def _default_sigint():
+    # In 3 of 7 full test runs a child ignored the SIGINT of the test below: its /proc status showed
+    # SIGINT and SIGQUIT ignored at frame 3 (what C system() sets while it waits), and it ran on.
+    # Neither strace of the children nor a watcher thread in them ever saw them set it, so they
+    # most likely inherited it from this process (Python installs no handler for an inherited
+    # SIG_IGN). A shell starts a foreground job with SIGINT at its default: so does this.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(*args, cwd):
     return subprocess.Popen([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd, env=env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def records(out):
@@ -144,11 +154,9 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
 def test_terminated_run_ends_at_its_last_frame(tmp_path, sig, code, word):
     proc = start(DAM, *SMALL, "--frames", 200, "--out", "run", cwd=tmp_path)
     wait_for_records(proc, tmp_path / "run", 3)
-    status = Path(f"/proc/{proc.pid}/status")   # the signal masks, should the signal be lost
-    masks = [l for l in status.read_text().splitlines() if l.startswith("Sig")] if status.exists() else []
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == code, (masks, err)
+    assert proc.returncode == code, err
     assert word in err and "Traceback" not in err
     last = records(tmp_path / "run")[-1]["frame"]
     assert root_end(tmp_path / "run", "dam_break") == last < 200
