@@ -7,6 +7,9 @@
 # SMALL=1: a CPU smoke test of this script. PHASE=train or PHASE=eval: that half only (default both).
 DATA="${DATA:-/tmp/d14}"; RUNS="${RUNS:-/tmp/r14}"; OUT="${OUT:-results/issue14}"; MINUTES="${MINUTES:-8}"
 mkdir -p "$OUT" "$RUNS"; export PYTHONUNBUFFERED=1
+# FROM=folder holding an earlier call's runs_best.tar and runs_last.tar (on a fresh machine: carried in
+# a git-ignored folder, after training/gpu/data.sh has made the data again): unpacked into RUNS, and the runs resume.
+if [ -n "$FROM" ]; then for t in runs_best.tar runs_last.tar; do [ -f "$FROM/$t" ] && tar -xf "$FROM/$t" -C "$RUNS"; done; RESUME=1; fi
 T0=$(date +%s); L="$OUT"/log14.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a "$L"; }
 DIRS=$(ls -d "$DATA"/r* | grep -v log); DEV=cuda; EV=(--frames 30 --repeats 20 --set domain.resolution=80)
