@@ -301,3 +301,27 @@ def test_a_failed_write_exits_1_and_keeps_the_frames_before(tmp_path, monkeypatc
     assert [r["frame"] for r in records(tmp_path / "run")] == [1, 2]
     assert root_end(tmp_path / "run", "tank") == 2
     assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "failed"
+
+
+def test_a_failed_record_append_exits_1_with_the_root_at_the_frame_before(tmp_path, monkeypatch, capsys):
+    """The publisher thread's error (appending frame 3's record) ends the run like the writer's."""
+    from foam_warp import run
+    from foam_warp.io import frame_output
+
+    (tmp_path / "tank.yaml").write_text(TANK)
+    append = frame_output.append_record
+
+    def disk_full_at_frame_3(path, record):
+        if record["frame"] == 3:
+            raise OSError(28, "No space left on device")
+        append(path, record)
+
+    monkeypatch.setattr(frame_output, "append_record", disk_full_at_frame_3)
+    code = run.main([str(tmp_path / "tank.yaml"), "--device", "cpu", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 1 and "No space left on device" in err and "Traceback" not in err
+    assert len([line for line in err.splitlines() if line.startswith("error: ")]) == 1
+    assert "writing outputs failed: writing outputs failed" not in err
+    assert [r["frame"] for r in records(tmp_path / "run")] == [1, 2]
+    assert root_end(tmp_path / "run", "tank") == 2
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "failed"
