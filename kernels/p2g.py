@@ -194,8 +194,9 @@ def place_kernel(
 def order_cells_kernel(cell_start: wp.array[wp.int32], sort_index: wp.array[wp.int32]):
     """Shell sort (Knuth's gaps 1, 4, 13, 40, ...) of each cell's particle indices: ascending, so a
     stable order whatever the atomics did. A cell holds about 8 particles (one pass of insertion
-    sort), but particles pushed out of a wall can pile up in one cell by the hundreds, where an
-    insertion sort's k^2 steps held up a whole launch (35 ms a frame of the 128^3 dam break)."""
+    sort), but particles can pile up by the hundreds in cells at the walls (FLIP's density drift,
+    where a splash hits the ceiling), where an insertion sort's k^2 steps held up a whole launch
+    (35 ms a frame of the 128^3 dam break)."""
     c = wp.tid()
     begin = cell_start[c]
     end = cell_start[c + 1]
