@@ -71,7 +71,9 @@ def test_error_is_raised_on_the_submitting_thread_and_later_jobs_are_dropped():
 def test_idle_work_runs_on_the_writer_thread_between_jobs_and_its_error_is_the_writers():
     calls = []
     w = BackgroundWriter(idle=lambda: calls.append(threading.current_thread().name))
-    time.sleep(0.35)                 # no job: the idle callback runs every poll
+    deadline = time.monotonic() + 10
+    while len(calls) < 2 and time.monotonic() < deadline:   # no job: the idle callback runs every poll
+        time.sleep(0.02)
     w.submit(lambda: None)
     w.close()
     assert len(calls) >= 2 and set(calls) == {"foam_warp-writer"}
@@ -79,7 +81,9 @@ def test_idle_work_runs_on_the_writer_thread_between_jobs_and_its_error_is_the_w
     def fail():
         raise OSError(5, "Input/output error")
     w = BackgroundWriter(idle=fail)
-    time.sleep(0.25)
+    deadline = time.monotonic() + 10
+    while not w.failed and time.monotonic() < deadline:
+        time.sleep(0.02)
     assert w.stopped                 # the error stopped it (its thread waits only for close)
     with pytest.raises(WriterError, match="Input/output error"):
         w.close()

@@ -26,6 +26,7 @@ to it is published, while the frames after it go on being written.
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
 import threading
 import time
@@ -302,10 +303,10 @@ class FrameOutputs:
         try:
             self._write_frame(frame, snap, transforms, record)
         except BaseException:
-            try:   # the frames before this one whose files complete are published first
+            # The frames before this one whose files complete are published first; a later
+            # layer's error is not reported over this one.
+            with contextlib.suppress(Exception):
                 self._reap(None)
-            except BaseException:  # noqa: BLE001 - the first error is the one reported
-                pass
             raise
 
     def _write_frame(self, frame: int, snap, transforms: list, record: dict) -> None:
