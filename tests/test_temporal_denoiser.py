@@ -15,9 +15,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _temporal_model(seed=1, scale=0.05):
-    """The fast temporal preset with a random head, so its output depends on every input."""
-    model = build_model(network_config("unet", "fast", temporal=True, d_scale=2.0, res_scale_d=0.1,
-                                       res_scale_z=0.02))
+    """The fast temporal preset with a random head, so its output depends on every input.
+
+    Every weight comes from ``seed``, not from the global generator: the global state at this
+    point depends on which tests ran before (and on how many steps the timed ones took)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        model = build_model(network_config("unet", "fast", temporal=True, d_scale=2.0, res_scale_d=0.1,
+                                           res_scale_z=0.02))
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         model.head.weight.copy_(torch.randn(model.head.weight.shape, generator=g) * scale)
@@ -133,11 +138,13 @@ def test_resume_restores_the_temporal_state(tmp_path):
     cut = sim()
     restore(cut, path)
     cut.denoiser.reset()
+    differs = []
     for f in range(3, 6):
         resumed.advance_frame()
         cut.advance_frame()
         np.testing.assert_array_equal(resumed.screen.maps.accel_f.numpy(), accel[f])
-    assert not np.array_equal(cut.screen.maps.accel_f.numpy(), accel[5])
+        differs.append(float(np.abs(cut.screen.maps.accel_f.numpy() - accel[f]).max()))
+    assert min(differs) > 1e-3, differs
 
 
 def test_window_loss_trains_through_the_window_and_flat_rule():
