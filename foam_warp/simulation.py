@@ -89,10 +89,11 @@ class Simulation:
         self.resume_frame = resume_frame
         if resume_frame is not None:
             from .checkpoint import checkpoint_path, restore
-            from .io.manifest import RECORDS, keep_records
+            from .io.manifest import RECORDS, read_records
 
             restore(self, checkpoint_path(self.out_dir, resume_frame))
-            self.frame_records = keep_records(self.out_dir / RECORDS, self.frame)
+            # the file keeps the later records until the writer has moved the root back (FrameOutputs)
+            self.frame_records = [r for r in read_records(self.out_dir / RECORDS) if int(r["frame"]) <= self.frame]
         self._step_index = self.frame * self.steps_per_frame
         """Steps done so far (the foam's clock and, with ``foam.every_step``, its emission keys)."""
 

@@ -150,6 +150,32 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
     assert "fluid.flip_ratio (" in changed.stderr and "-> 0.9)" in changed.stderr, changed.stderr
 
 
+def test_a_resume_moves_the_root_back_before_the_records(tmp_path):
+    """Building a resumed run (seconds: the solver, the kernels) leaves the records and the root as
+    the earlier run left them; its writer moves the root back to the checkpoint and then the
+    records, so a kill at any moment leaves the records level with the root or ahead of it, as
+    between a frame's append and its root. (A soak of kill -9 at random moments found the records
+    cut back while the root still named the later frames.)"""
+    from foam_warp.io.frame_output import FrameOutputs
+    from foam_warp.scene.loader import load_scene
+    from foam_warp.simulation import Simulation
+
+    run = tmp_path / "run"
+    sets = [a for a in SMALL[2:] if a != "--set"] + ["output.checkpoint_every=4", "time.frames=10"]
+    done = cli(DAM, *SMALL, "--frames", 10, "--set", "output.checkpoint_every=4", "--out", run, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert len(records(run)) == 10 and root_end(run, "dam_break") == 10
+    scene = load_scene(DAM, sets + [f"output.dir={run}"])
+    sim = Simulation(scene, scene_path=DAM, device="cpu", resume_frame=8)
+    assert [r["frame"] for r in sim.frame_records] == list(range(1, 9))
+    assert len(records(run)) == 10 and root_end(run, "dam_break") == 10   # untouched so far
+    outputs = FrameOutputs(sim, resume_frame=8)
+    try:
+        assert [r["frame"] for r in records(run)] == list(range(1, 9)) and root_end(run, "dam_break") == 8
+    finally:
+        outputs.close()
+
+
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
 def test_terminated_run_ends_at_its_last_frame(tmp_path, sig, code, word):
     proc = start(DAM, *SMALL, "--frames", 200, "--out", "run", cwd=tmp_path)

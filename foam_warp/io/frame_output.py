@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .exr import MAP_CHANNELS
-from .manifest import RECORDS, append_record
+from .manifest import RECORDS, append_record, keep_records
 from .writer import BackgroundWriter, HostSnapshots
 
 MAX_LAYER_WORKERS = 8
@@ -134,6 +134,10 @@ class FrameOutputs:
         if not self.output.usd:     # only what the files written need
             templates = {k: v for k, v in templates.items() if k.startswith(("map_", "preview"))}
         self.usd = self._open_usd(resume_frame) if self.output.usd else None
+        if resume_frame is not None:
+            # Right after the root stopped naming the frames past the checkpoint: a kill between the
+            # two leaves the records ahead of the root, as one between a frame's append and its root.
+            keep_records(self.records_path, resume_frame)
         self._pool = None
         self._blocks: collections.deque = collections.deque()      # free shared-memory blocks
         self._all_blocks: list = []
