@@ -254,6 +254,24 @@ def test_overwrite_removes_only_the_earlier_runs_files(tmp_path):
     assert root_end(run, "tank") == 3 and len(records(run)) == 3
 
 
+def test_overwrite_removes_the_stages_first_and_run_json_last(tmp_path, monkeypatch):
+    """Nothing names the frames while they go, and an --overwrite killed on the way can be run
+    again (it needs run.json to know the folder is an earlier run's)."""
+    from foam_warp.io import outdir
+
+    (tmp_path / "tank.yaml").write_text(TANK)
+    first = cli("tank.yaml", "--device", "cpu", "--out", "run", "--frames", 3, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    run = tmp_path / "run"
+    removed = []
+    unlink = outdir.unlink_inside
+    monkeypatch.setattr(outdir, "unlink_inside", lambda root, rel: removed.append(rel) if unlink(root, rel) else False)
+    outdir.remove_run_files(run, outdir.earlier_run(run))
+    frames = [i for i, rel in enumerate(removed) if rel.endswith(".usdc")]
+    assert removed.index("tank.usda") < min(frames) and removed[-1] == "run.json", removed
+    assert not run.exists() or not any(run.rglob("*"))
+
+
 def test_overwrite_keeps_a_users_file_named_like_a_frame(tmp_path):
     """frames/0099.usdc was never written by the 6-frame run: --overwrite must leave it."""
     (tmp_path / "tank.yaml").write_text(TANK)

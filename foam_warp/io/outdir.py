@@ -120,16 +120,22 @@ def remove_run_files(out_dir: Path, doc: dict, after_frame: int = 0, keep_usd_fr
     out_dir = Path(out_dir)
     outputs = doc.get("outputs", {})
     patterns = [p for p in outputs.get("per_frame", []) if not (keep_usd_frames and p.endswith(".usdc"))]
-    for frame in range(after_frame + 1, run_frames(out_dir, doc) + 1):
+    frames = run_frames(out_dir, doc)
+    files = [] if after_frame else [rel for rel in outputs.get("files", []) if rel != RUN_JSON]
+    # The stages first, so that nothing names the frames while they go; run.json last, so that an
+    # --overwrite killed on the way still finds an earlier run to replace when it is run again.
+    for rel in sorted(files, key=lambda rel: not rel.endswith(".usda")):
+        unlink_inside(out_dir, rel)
+    for frame in range(after_frame + 1, frames + 1):
         for p in patterns:
             unlink_inside(out_dir, p.format(frame=frame))
     if after_frame:
         return
-    for rel in outputs.get("files", []):
-        unlink_inside(out_dir, rel)
     for folder in (out_dir, *(out_dir / f for f in RUN_FOLDERS)):
         if _real_dir(folder):
             remove_stale_temps(folder)
+    if RUN_JSON in outputs.get("files", []):
+        unlink_inside(out_dir, RUN_JSON)
     for f in RUN_FOLDERS:
         folder = out_dir / f
         if _real_dir(folder) and not any(folder.iterdir()):
