@@ -9,7 +9,10 @@ runs, with every ``foam`` key at its default (FoamConfig):
 - ``dam_break``: scenes/dam_break.yaml: peak foam between 1% and 150% of the water count and
   below ``foam.max_particles``;
 - grid resolution 32 / 48 / 64 (foam emitted in total within 30% of each other), 24 / 48 fps at
-  the same water step (within 25%), screens 200x150 / 400x300 (within 25%), all on the dam break.
+  the same water step (within 25%), screens 200x150 / 400x300 (within 25%), all on the dam break;
+- ``emitter_wall``: scenes/rotating_emitter.yaml at 48 cells (adaptive filter), whose jet runs
+  down a side wall: at most 5% of the foam of any case in a wall's plane (within 1e-3 dx of it, where
+  a clamp to the wall would leave foam; kernels/foam_advect.py reflects it instead).
 
 Each run covers ``SECONDS`` of simulated time. The JSON holds every case's figures and the
 checks; the markdown table beside it (same name, ``.md``) is what README and the closing note
@@ -37,7 +40,8 @@ def run_case(path: Path, overrides: list[str], device: str, seconds: float = SEC
     """Runs ``path`` with ``overrides`` for ``seconds`` of simulated time, writing nothing.
 
     Returns water (particle count), peak_foam, emitted (foam emitted in total), max_speed (m/s,
-    the fastest water particle over the run), frames, max_particles and wall_s."""
+    the fastest water particle over the run), on_wall (the share of the last frame's foam within
+    1e-3 dx of a domain wall's plane), frames, max_particles and wall_s."""
     from foam_warp.scene.loader import load_scene
     from foam_warp.simulation import Simulation
 
@@ -53,11 +57,23 @@ def run_case(path: Path, overrides: list[str], device: str, seconds: float = SEC
         v = sim.solver.water.particle_v.numpy()[:n]
         max_speed = max(max_speed, float(np.linalg.norm(v, axis=1).max()) if n else 0.0)
     return {
-        "water": int(record["particles"]), "peak_foam": int(peak),
+        "water": int(record["particles"]), "peak_foam": int(peak), "on_wall": on_wall(sim),
         "emitted": int(record["foam"]["foam_emitted_total"]), "dropped": int(record["foam"]["foam_dropped_total"]),
         "max_speed": max_speed, "frames": frames, "seconds": frames / scene.time.fps,
         "max_particles": int(scene.foam.max_particles), "wall_s": time.perf_counter() - t0,
     }
+
+
+def on_wall(sim) -> float:
+    """Share of the live foam within 1e-3 dx (plus float32 rounding) of a domain wall's plane."""
+    foam = sim.foam.foam
+    n = int(foam.foam_count.numpy()[0])
+    if n == 0:
+        return 0.0
+    g = sim.solver.grid
+    x = foam.foam_x.numpy()[:n].astype(np.float64)
+    d = np.minimum(x - np.asarray(g.lower), np.asarray(g.upper) - x).min(axis=1)
+    return float(np.mean(d < 1.001e-3 * g.dx + 1e-6))
 
 
 CASES = {
@@ -69,6 +85,7 @@ CASES = {
     "fps_24": (DAM, ["time.fps=24", "time.dt=0.0208333333"]),
     "fps_48": (DAM, ["time.fps=48", "time.dt=0.0208333333"]),
     "screen_400": (DAM, ["screen.resolution=[400, 300]"]),
+    "emitter_wall": (ROOT / "scenes" / "rotating_emitter.yaml", ["domain.resolution=48", "denoiser.kind=adaptive"]),
 }
 """name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
 
@@ -98,16 +115,20 @@ def checks(r: dict) -> list[dict]:
                             ("screen 200x150/400x300", ("dam_break", "screen_400"), 0.25)):
         s = spread([r[k]["emitted"] for k in keys])
         out.append((f"{name}: spread of foam emitted", s, f"<= {tol:.0%}", s <= tol))
+    worst = max(r, key=lambda k: r[k]["on_wall"])
+    out.append((f"foam in a wall's plane, largest share ({worst})", r[worst]["on_wall"], "<= 5%",
+                r[worst]["on_wall"] <= 0.05))
     return [{"check": c, "value": v, "target": t, "pass": bool(p), "percent": "%" in t} for c, v, t, p in out]
 
 
 def markdown(results: dict, table: list[dict], device: str) -> str:
     lines = [f"# Foam defaults ({device}, {SECONDS} s of simulated time per case)", "",
-             "| case | water particles | peak foam | foam emitted | max water speed (m/s) | frames | wall (s) |",
-             "|---|---|---|---|---|---|---|"]
+             "| case | water particles | peak foam | foam emitted | foam in a wall's plane | max water speed (m/s) "
+             "| frames | wall (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
-        lines.append(f"| {name} | {r['water']} | {r['peak_foam']} | {r['emitted']} | {r['max_speed']:.2f} "
-                     f"| {r['frames']} | {r['wall_s']:.1f} |")
+        lines.append(f"| {name} | {r['water']} | {r['peak_foam']} | {r['emitted']} | {r['on_wall']:.1%} "
+                     f"| {r['max_speed']:.2f} | {r['frames']} | {r['wall_s']:.1f} |")
     lines += ["", "| check | value | target | pass |", "|---|---|---|---|"]
     for c in table:
         v = c["value"]

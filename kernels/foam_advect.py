@@ -12,8 +12,12 @@ Kim et al. 2016 for screen-space foam), from the cell holding it and its 6 face 
   towards the liquid's plus a buoyant rise along -g: v_t = u(x) + v_rise * up,
   v = v_t + (v - v_t) exp(-k_bubble dt), x += v dt, with up = -g/|g| (+y when g = 0).
 
-Every particle is then clamped into the domain (its outward velocity component removed), aged by
-dt and kept while age < lifetime. Compaction is flags -> exclusive scan -> scatter into a second
+A step that would take a particle past a domain wall (the walls less 1e-3 dx) is reflected: the
+particle ends as far inside as it would have gone past, at most half a cell, and its velocity into
+the wall is removed. (Clamping to the wall instead leaves it where the liquid's normal velocity is
+about 1e-3 of a cell's, so it stays: a quarter of a tank scene's foam sat in one plane at the side
+walls, drawn as bright lines.) Every particle is then aged by dt and kept while age < lifetime.
+Compaction is flags -> exclusive scan -> scatter into a second
 set of arrays -> copy of the live range back, so the order of survivors is kept, the count stays
 on the device and the arrays the rest of the program holds keep their addresses (a captured CUDA
 graph stays valid).
@@ -105,10 +109,10 @@ def advect_foam_kernel(
         lo = lower[a] + margin
         hi = upper[a] - margin
         if x[a] < lo:
-            x[a] = lo
+            x[a] = lo + wp.min(lo - x[a], 0.5 * dx)
             v[a] = wp.max(v[a], 0.0)
         if x[a] > hi:
-            x[a] = hi
+            x[a] = hi - wp.min(x[a] - hi, 0.5 * dx)
             v[a] = wp.min(v[a], 0.0)
     age = foam_age[i] + dt
     foam_x[i] = x

@@ -21,6 +21,13 @@ depth discontinuities do not inflate it):
     E_t   = rate * A_t * C_t * ramp(We_t; We_lo, We_hi) * dt_e
     n_t   = floor(E_t) + [xi_t < E_t - floor(E_t)]
 
+**Not on the water's contact with a wall or a solid.** A camera outside the domain sees the water
+pressed against the near walls, and one looking past a solid sees the water against it: those
+depth-map surfaces are the contact, not an air-water surface, and foam does not form there. A
+triangle whose centroid, moved one cell towards the camera, is outside the domain or in a SOLID
+cell has E_t = 0. (Without it, 92% of the dam break's foam at frame 6 and 47% at frame 18 was
+emitted onto its front wall, drawn as sheets and lines on the water's face.)
+
 ``rate`` is foam particles per m^2 of candidate surface per second at full weight, dt_e the time
 since the last emission (the frame length, or the step length with ``foam.every_step``) and
 xi_t uniform in [0, 1) (stochastic rounding, so E[n_t] = E_t). L is a physical length, the
@@ -41,7 +48,7 @@ the written particles, so they are unique, contiguous per call and stable over t
 """
 import warp as wp
 
-from .common import hash_u32, sample_velocity
+from .common import SOLID, hash_u32, sample_velocity
 from .foam_advect import classify
 from .marching_squares import smooth_ramp
 from .unproject import unproject
@@ -150,6 +157,20 @@ def node_bilinear(field: wp.array2d[float], gx: float, gy: float):
     return bottom * (1.0 - fy) + top * fy
 
 
+@wp.func
+def against_wall_or_solid(cell_type: wp.array3d[wp.int32], lower: wp.vec3, dx: float, x: wp.vec3, eye: wp.vec3):
+    """Whether the surface point ``x`` is the water's contact with a wall or a solid as the camera
+    at ``eye`` sees it: the point one cell from ``x`` towards the camera is outside the domain or
+    in a SOLID cell."""
+    g = (x + wp.normalize(eye - x) * dx - lower) / dx
+    i = int(wp.floor(g[0]))
+    j = int(wp.floor(g[1]))
+    k = int(wp.floor(g[2]))
+    if i < 0 or j < 0 or k < 0 or i >= cell_type.shape[0] or j >= cell_type.shape[1] or k >= cell_type.shape[2]:
+        return True
+    return cell_type[i, j, k] == SOLID
+
+
 @wp.kernel
 def emission_count_kernel(
     tri_xy: wp.array2d[wp.vec2],
@@ -161,6 +182,7 @@ def emission_count_kernel(
     face_u: wp.array3d[float],
     face_v: wp.array3d[float],
     face_w: wp.array3d[float],
+    cell_type: wp.array3d[wp.int32],
     lower: wp.vec3,
     dx: float,
     rate_dt: float,
@@ -179,8 +201,9 @@ def emission_count_kernel(
         a = tri_world[t, 0]
         b = tri_world[t, 1]
         c = tri_world[t, 2]
-        if wp.isfinite(a) and wp.isfinite(b) and wp.isfinite(c):
-            centroid = (a + b + c) / 3.0
+        centroid = (a + b + c) / 3.0
+        if wp.isfinite(a) and wp.isfinite(b) and wp.isfinite(c) and not against_wall_or_solid(
+                cell_type, lower, dx, centroid, eye):
             u = sample_velocity(face_u, face_v, face_w, lower, dx, centroid)
             area = 0.5 * wp.abs(wp.dot(wp.cross(b - a, c - a), wp.normalize(centroid - eye)))
             p = (tri_xy[t, 0] + tri_xy[t, 1] + tri_xy[t, 2]) / (3.0 * h)
@@ -197,7 +220,7 @@ def emission_count_kernel(
 
 
 def emission_counts(
-    tri_xy, tri_world, tri_count, candidate, h: float, eye, face_u, face_v, face_w, lower, dx: float,
+    tri_xy, tri_world, tri_count, candidate, h: float, eye, face_u, face_v, face_w, cell_type, lower, dx: float,
     rate: float, elapsed: float, weber, seed: int, frame: int, tri_expected, tri_emit,
 ) -> None:
     """E_t and n_t of the module docstring into ``tri_expected`` (float) and ``tri_emit`` (int32),
@@ -210,7 +233,8 @@ def emission_counts(
         emission_count_kernel,
         dim=tri_world.shape[0],
         inputs=[
-            tri_xy, tri_world, tri_count, candidate, float(h), wp.vec3(*(float(e) for e in eye)), face_u, face_v, face_w, wp.vec3(*lower), float(dx),
+            tri_xy, tri_world, tri_count, candidate, float(h), wp.vec3(*(float(e) for e in eye)), face_u, face_v, face_w,
+            cell_type, wp.vec3(*lower), float(dx),
             float(rate) * float(elapsed), weber_per_speed2, float(weber[0]), float(weber[1]),
             wp.uint32(int(seed) & 0xFFFFFFFF), int(frame),
         ],

@@ -9,7 +9,7 @@ import warp as wp
 from foam_warp.foam.system import FoamSystem
 from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, render_preview, write_preview
 from foam_warp.kernels import foam_emit
-from foam_warp.kernels.common import FLUID
+from foam_warp.kernels.common import FLUID, SOLID
 from foam_warp.screen.maps import MapState
 from foam_warp.sim.grid import Grid
 from test_foam_triangles import make_camera, np_ms_reference, np_project, np_unproject, smoothstep
@@ -72,8 +72,8 @@ def expected_counts(cam, tris, speed, rate, elapsed, weight=1.0, weber=(25.0, 40
 def count(system, fields, candidate, rate, elapsed, frame, device):
     t = system.triangles
     foam_emit.emission_counts(t.tri_xy, t.tri_world, t.tri_count, candidate, system.camera.spacing,
-                              system.camera.position, fields.face_u, fields.face_v, fields.face_w, GRID.lower,
-                              GRID.dx, rate, elapsed, (25.0, 400.0), 3, frame, t.tri_expected, t.tri_emit)
+                              system.camera.position, fields.face_u, fields.face_v, fields.face_w, fields.cell_type,
+                              GRID.lower, GRID.dx, rate, elapsed, (25.0, 400.0), 3, frame, t.tri_expected, t.tri_emit)
     return t.tri_expected.numpy().copy(), t.tri_emit.numpy().copy()
 
 
@@ -110,6 +110,33 @@ def test_emission_counts_match_numpy(device):
     assert set(np.unique(counts)) <= {int(np.floor(s_many)), int(np.floor(s_many)) + 1}
     frac = s_many - np.floor(s_many)
     assert abs(counts.mean() - s_many) < 4.0 * np.sqrt(frac * (1 - frac) / 700)
+
+
+def test_no_emission_on_the_waters_contact_with_a_wall_or_a_solid(device):
+    """The camera (z = 2.5, looking down -z) sees water pressed against the front wall z = 1 and
+    water behind a solid: neither is an air-water surface. A triangle whose centroid moved one cell
+    towards the camera leaves the domain or lands in a SOLID cell emits nothing; the others emit
+    E_t as before."""
+    cam = make_camera()
+    system = FoamSystem(foam_config(), GRID, cam, seed=3, device=device)
+    speed = 1.2
+    fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0))
+    dx = GRID.dx
+    free = right_triangles(4, 0.02, z=0.5, x0=0.1)
+    wall = right_triangles(4, 0.02, z=1.0 - 0.5 * dx, x0=0.1, y0=0.3)   # pressed against the front wall
+    behind = right_triangles(4, 0.02, z=0.5, x0=0.6, y0=0.3)            # a solid between it and the camera
+    cell = fields.cell_type.numpy()
+    for c in behind.mean(axis=1):
+        q = c + (cam.position - c) / np.linalg.norm(cam.position - c) * dx
+        cell[tuple(np.floor(q / dx).astype(int))] = SOLID
+    fields.cell_type = wp.array(cell, dtype=wp.int32, device=device)
+    tris = np.concatenate([free, wall, behind])
+    set_triangles(system, tris, device)
+    nx, ny = cam.nodes
+    candidate = wp.array(np.ones((ny, nx), np.float32), device=device)
+    e, n = count(system, fields, candidate, 2.0e5, 1.0 / 30.0, 0, device)
+    np.testing.assert_allclose(e[:4], expected_counts(cam, free, speed, 2.0e5, 1.0 / 30.0), rtol=1e-4)
+    assert np.all(e[:4] > 0) and np.all(e[4:12] == 0.0) and np.all(n[4:12] == 0)
 
 
 def test_expected_total_does_not_change_with_screen_resolution(device):

@@ -74,6 +74,33 @@ def test_foam_stays_in_domain(device):
     assert np.all(x >= 0.0) and np.all(x <= 1.0)
 
 
+def test_a_step_past_a_wall_is_reflected_not_stopped_at_it(device):
+    """Spray thrown at the walls ends as far inside as it would have gone past them (at most half a
+    cell) with no velocity into them; clamped to the wall it would stay there."""
+    system = FoamSystem(foam_config(max_particles=8), GRID, make_camera(), seed=0, device=device)
+    fields = uniform_fields(GRID, device)
+    dx, dt = GRID.dx, 0.02
+    x0 = np.array([[0.02, 0.5, 0.98], [0.5, 0.01, 0.5]], np.float32)
+    v0 = np.array([[-2.0, 0.0, 5.0], [0.0, -1.0, 0.0]], np.float32)
+    put_particles(system, x0, v0, device)
+    system.advance(dt, fields, None, None)
+    out = system.host_arrays()
+    # NumPy reference: the ballistic step, then the reflection at the walls less 1e-3 dx
+    v = (v0 + np.array([0.0, -9.81, 0.0]) * dt) / (1.0 + AIR_DRAG * dt)
+    x = free = x0 + v * dt
+    lo, hi = 1e-3 * dx, 1.0 - 1e-3 * dx
+    past_lo, past_hi = x < lo, x > hi
+    x = np.where(past_lo, lo + np.minimum(lo - x, 0.5 * dx), x)
+    x = np.where(past_hi, hi - np.minimum(x - hi, 0.5 * dx), x)
+    v = np.where(past_lo, np.maximum(v, 0.0), np.where(past_hi, np.minimum(v, 0.0), v))
+    assert past_lo[0, 0] and past_hi[0, 2] and past_lo[1, 1]
+    assert lo - free[0, 0] < 0.5 * dx < free[0, 2] - hi   # one mirrored, one capped at half a cell
+    np.testing.assert_allclose(out["positions"], x, atol=1e-6)
+    np.testing.assert_allclose(out["velocities"], v, atol=1e-6)
+    d = np.minimum(out["positions"] - lo, hi - out["positions"])
+    assert np.all(d[past_lo | past_hi] > 0.1 * dx)
+
+
 def test_no_foam_inside_solids(device, tmp_path):
     center, radius = np.array([0.5, 0.5, 0.5]), 0.2
     solid = SolidConfig.model_validate_json(json.dumps(

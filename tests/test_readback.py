@@ -35,12 +35,12 @@ def test_views_of_one_buffer_round_trip(device):
 
 
 def test_a_frame_reads_its_statistics_in_one_copy(device, tmp_path):
-    scene = load_scene(SCENE, ["domain.resolution=16", "screen.resolution=[80, 60]", "time.frames=4",
+    scene = load_scene(SCENE, ["domain.resolution=16", "screen.resolution=[80, 60]", "time.frames=8",
                                "denoiser.kind=adaptive", f"output.dir={tmp_path}"])
     sim = Simulation(scene, SCENE, device=device, write_outputs=False)
     rb = sim.solver.readback
     assert sim.foam.readback is rb and sim.guard.readback is rb
-    for _ in range(3):
+    for _ in range(6):   # the first foam at frame 4
         before = rb.reads
         record = sim.advance_frame()
         assert rb.reads == before + 1

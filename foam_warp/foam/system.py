@@ -160,7 +160,8 @@ class FoamSystem:
         tri_world, tri_emit, tri_offset = _head(t.tri_world, n), _head(t.tri_emit, n), _head(t.tri_offset, n)
         foam_emit.emission_counts(
             _head(t.tri_xy, n), tri_world, t.tri_count, candidate, float(self.camera.spacing),
-            self.camera.position, fields.face_u, fields.face_v, fields.face_w, g.lower, g.dx, self.rate, elapsed, self.weber,
+            self.camera.position, fields.face_u, fields.face_v, fields.face_w, fields.cell_type, g.lower, g.dx,
+            self.rate, elapsed, self.weber,
             self.seed, frame, _head(t.tri_expected, n), tri_emit,
         )
         foam_emit.write_foam(
