@@ -10,6 +10,9 @@ runs, with every ``foam`` key at its default (FoamConfig):
   below ``foam.max_particles``;
 - grid resolution 32 / 48 / 64 (foam emitted in total within 30% of each other), 24 / 48 fps at
   the same water step (within 25%), screens 200x150 / 400x300 (within 25%), all on the dam break;
+- ``above_32`` / ``above_64``: the dam break at grid 32 and 64 seen from straight above (no wall
+  between the camera and the water, no grazing view of its top): the grid spread of the
+  free-surface emission apart from the scene camera's view (reported, no target);
 - ``emitter_wall``: scenes/rotating_emitter.yaml at 48 cells (adaptive filter), whose jet runs
   down a side wall: at most 5% of the foam of any case in a wall's plane (within 1e-3 dx of it, where
   a clamp to the wall would leave foam; kernels/foam_advect.py reflects it instead).
@@ -64,6 +67,10 @@ def run_case(path: Path, overrides: list[str], device: str, seconds: float = SEC
     }
 
 
+ABOVE = ["camera.position=[0.5, 3.0, 0.5]", "camera.look_at=[0.5, 0.0, 0.5]", "camera.up=[0, 0, -1]"]
+"""The dam break's camera moved straight above the tank."""
+
+
 def on_wall(sim) -> float:
     """Share of the live foam within 1e-3 dx (plus float32 rounding) of a domain wall's plane."""
     foam = sim.foam.foam
@@ -86,6 +93,8 @@ CASES = {
     "fps_48": (DAM, ["time.fps=48", "time.dt=0.0208333333"]),
     "screen_400": (DAM, ["screen.resolution=[400, 300]"]),
     "emitter_wall": (ROOT / "scenes" / "rotating_emitter.yaml", ["domain.resolution=48", "denoiser.kind=adaptive"]),
+    "above_32": (DAM, ABOVE),
+    "above_64": (DAM, ABOVE + ["domain.resolution=64"]),
 }
 """name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
 
@@ -115,10 +124,13 @@ def checks(r: dict) -> list[dict]:
                             ("screen 200x150/400x300", ("dam_break", "screen_400"), 0.25)):
         s = spread([r[k]["emitted"] for k in keys])
         out.append((f"{name}: spread of foam emitted", s, f"<= {tol:.0%}", s <= tol))
+    s = spread([r["above_32"]["emitted"], r["above_64"]["emitted"]])
+    out.append(("seen from above, grid 32/64: spread of foam emitted", s, "(reported)", True))
     worst = max(r, key=lambda k: r[k]["on_wall"])
     out.append((f"foam in a wall's plane, largest share ({worst})", r[worst]["on_wall"], "<= 5%",
                 r[worst]["on_wall"] <= 0.05))
-    return [{"check": c, "value": v, "target": t, "pass": bool(p), "percent": "%" in t} for c, v, t, p in out]
+    return [{"check": c, "value": v, "target": t, "pass": bool(p), "percent": "%" in t or "spread" in c}
+            for c, v, t, p in out]
 
 
 def markdown(results: dict, table: list[dict], device: str) -> str:

@@ -24,8 +24,9 @@ depth discontinuities do not inflate it):
 **Not on the water's contact with a wall or a solid.** A camera outside the domain sees the water
 pressed against the near walls, and one looking past a solid sees the water against it: those
 depth-map surfaces are the contact, not an air-water surface, and foam does not form there. A
-triangle whose centroid, moved one cell towards the camera, is outside the domain or in a SOLID
-cell has E_t = 0. (Without it, 92% of the dam break's foam at frame 6 and 47% at frame 18 was
+triangle has E_t = 0 when, within two cells of its centroid towards the camera, the domain ends
+(so a free surface within two cells of a near wall emits nothing either) or a SOLID cell comes
+before any AIR cell (air first is a free surface the solid hides from the camera: it emits). (Without it, 92% of the dam break's foam at frame 6 and 47% at frame 18 was
 emitted onto its front wall, drawn as sheets and lines on the water's face.)
 
 ``rate`` is foam particles per m^2 of candidate surface per second at full weight, dt_e the time
@@ -48,7 +49,7 @@ the written particles, so they are unique, contiguous per call and stable over t
 """
 import warp as wp
 
-from .common import SOLID, hash_u32, sample_velocity
+from .common import AIR, SOLID, hash_u32, sample_velocity
 from .foam_advect import classify
 from .marching_squares import smooth_ramp
 from .unproject import unproject
@@ -60,6 +61,8 @@ WEBER_LENGTH = 0.01
 MAX_EXPECTED = wp.constant(1.0e6)
 """Bound on E_t (keeps n_t in int32 whatever the rate)."""
 ROUNDING_STREAM = wp.constant(0x7FFFFFFF)
+CONTACT_STEPS = wp.constant(4)
+"""Half-cell steps towards the camera that ``against_wall_or_solid`` looks along."""
 
 
 @wp.func
@@ -160,15 +163,26 @@ def node_bilinear(field: wp.array2d[float], gx: float, gy: float):
 @wp.func
 def against_wall_or_solid(cell_type: wp.array3d[wp.int32], lower: wp.vec3, dx: float, x: wp.vec3, eye: wp.vec3):
     """Whether the surface point ``x`` is the water's contact with a wall or a solid as the camera
-    at ``eye`` sees it: the point one cell from ``x`` towards the camera is outside the domain or
-    in a SOLID cell."""
-    g = (x + wp.normalize(eye - x) * dx - lower) / dx
-    i = int(wp.floor(g[0]))
-    j = int(wp.floor(g[1]))
-    k = int(wp.floor(g[2]))
-    if i < 0 or j < 0 or k < 0 or i >= cell_type.shape[0] or j >= cell_type.shape[1] or k >= cell_type.shape[2]:
-        return True
-    return cell_type[i, j, k] == SOLID
+    at ``eye`` sees it, looking along two cells from ``x`` towards the camera (four half-cell
+    steps): the domain ends there (the depth map's surface of water against a wall lies up to
+    about two cells inside it at fine grids, where the particles next to the wall thin out), or a
+    SOLID cell comes before any AIR cell (air first: a free surface that the solid hides, such as
+    the wake behind a box, which emits)."""
+    step = wp.normalize(eye - x) * (0.5 * dx)
+    seen_air = bool(False)
+    for s in range(CONTACT_STEPS):
+        g = (x + step * float(s + 1) - lower) / dx
+        i = int(wp.floor(g[0]))
+        j = int(wp.floor(g[1]))
+        k = int(wp.floor(g[2]))
+        if i < 0 or j < 0 or k < 0 or i >= cell_type.shape[0] or j >= cell_type.shape[1] or k >= cell_type.shape[2]:
+            return True
+        t = cell_type[i, j, k]
+        if t == SOLID:
+            return not seen_air
+        if t == AIR:
+            seen_air = True
+    return False
 
 
 @wp.kernel

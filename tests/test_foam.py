@@ -9,7 +9,7 @@ import warp as wp
 from foam_warp.foam.system import FoamSystem
 from foam_warp.io.preview import ALPHA, FOAM_COLOR, WATER_COLOR, PreviewRenderer, render_preview, write_preview
 from foam_warp.kernels import foam_emit
-from foam_warp.kernels.common import FLUID, SOLID
+from foam_warp.kernels.common import AIR, FLUID, SOLID
 from foam_warp.screen.maps import MapState
 from foam_warp.sim.grid import Grid
 from test_foam_triangles import make_camera, np_ms_reference, np_project, np_unproject, smoothstep
@@ -113,30 +113,39 @@ def test_emission_counts_match_numpy(device):
 
 
 def test_no_emission_on_the_waters_contact_with_a_wall_or_a_solid(device):
-    """The camera (z = 2.5, looking down -z) sees water pressed against the front wall z = 1 and
-    water behind a solid: neither is an air-water surface. A triangle whose centroid moved one cell
-    towards the camera leaves the domain or lands in a SOLID cell emits nothing; the others emit
-    E_t as before."""
+    """The camera (z = 2.5, looking down -z) sees water pressed against the front wall z = 1,
+    water seen through water against it, and water behind a solid: none is an air-water surface.
+    Within two cells of such a triangle towards the camera the domain ends, or a solid comes
+    before any air: it emits nothing. The others emit E_t as before, two and a half cells from the
+    wall too, and a free surface that a solid hides (air, then the solid) as well."""
     cam = make_camera()
     system = FoamSystem(foam_config(), GRID, cam, seed=3, device=device)
     speed = 1.2
-    fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0))
+    fields = uniform_fields(GRID, device, u=(speed, 0.0, 0.0))   # AIR everywhere, then:
     dx = GRID.dx
-    free = right_triangles(4, 0.02, z=0.5, x0=0.1)
-    wall = right_triangles(4, 0.02, z=1.0 - 0.5 * dx, x0=0.1, y0=0.3)   # pressed against the front wall
-    behind = right_triangles(4, 0.02, z=0.5, x0=0.6, y0=0.3)            # a solid between it and the camera
+    free = np.concatenate([right_triangles(2, 0.02, z=0.5, x0=0.1),
+                           right_triangles(2, 0.02, z=1.0 - 2.5 * dx, x0=0.1, y0=0.8)])  # air in front
+    wall = right_triangles(4, 0.02, z=1.0 - 0.5 * dx, x0=0.1, y0=0.3)    # pressed against the front wall
+    through = right_triangles(4, 0.02, z=1.0 - 1.5 * dx, x0=0.1, y0=0.1)  # water in front, then the wall
+    behind = right_triangles(4, 0.02, z=0.5, x0=0.6, y0=0.3)             # against a solid's far side
+    hidden = right_triangles(2, 0.02, z=0.5, x0=0.6, y0=0.8)             # air, then a solid: emits
     cell = fields.cell_type.numpy()
-    for c in behind.mean(axis=1):
-        q = c + (cam.position - c) / np.linalg.norm(cam.position - c) * dx
-        cell[tuple(np.floor(q / dx).astype(int))] = SOLID
+    for tris, kinds in ((wall, [FLUID] * 4), (through, [FLUID] * 4), (behind, [SOLID] * 4),
+                        (hidden, [AIR, AIR, SOLID, SOLID])):
+        for c in tris.mean(axis=1):
+            ray = (cam.position - c) / np.linalg.norm(cam.position - c)
+            for s, kind in enumerate(kinds, start=1):
+                q = np.floor((c + ray * 0.5 * dx * s) / dx).astype(int)
+                if np.all(q < GRID.shape) and cell[tuple(q)] == AIR:
+                    cell[tuple(q)] = kind
     fields.cell_type = wp.array(cell, dtype=wp.int32, device=device)
-    tris = np.concatenate([free, wall, behind])
-    set_triangles(system, tris, device)
+    emitting = np.concatenate([free, hidden])
+    set_triangles(system, np.concatenate([emitting, wall, through, behind]), device)
     nx, ny = cam.nodes
     candidate = wp.array(np.ones((ny, nx), np.float32), device=device)
     e, n = count(system, fields, candidate, 2.0e5, 1.0 / 30.0, 0, device)
-    np.testing.assert_allclose(e[:4], expected_counts(cam, free, speed, 2.0e5, 1.0 / 30.0), rtol=1e-4)
-    assert np.all(e[:4] > 0) and np.all(e[4:12] == 0.0) and np.all(n[4:12] == 0)
+    np.testing.assert_allclose(e[:6], expected_counts(cam, emitting, speed, 2.0e5, 1.0 / 30.0), rtol=1e-4)
+    assert np.all(e[:6] > 0) and np.all(e[6:18] == 0.0) and np.all(n[6:18] == 0)
 
 
 def test_expected_total_does_not_change_with_screen_resolution(device):
