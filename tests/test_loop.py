@@ -12,14 +12,11 @@ import numpy as np
 import pytest
 
 pxr = pytest.importorskip("pxr")
-from pxr import Sdf  # noqa: E402
+from benchmarks import kill_soak  # noqa: E402
+from benchmarks.kill_soak import DAM, SMALL, frame_arrays, records, root_end, truthful  # noqa: E402
 from child_env import child_env  # noqa: E402
 from tiny_scenes import TANK  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-DAM = REPO / "scenes" / "dam_break.yaml"
-SMALL = ["--device", "cpu", "--set", "domain.resolution=12", "--set", "screen.resolution=[40, 30]",
-         "--set", "foam.max_particles=20000", "--set", "denoiser.kind=adaptive"]
 
 
 def env():
@@ -31,26 +28,8 @@ def cli(*args, cwd):
                           text=True, timeout=600, env=env())
 
 
-def _default_sigint():
-    # In 3 of 7 full test runs a child ignored the SIGINT of the test below: its /proc status showed
-    # SIGINT and SIGQUIT ignored at frame 3 (what C system() sets while it waits), and it ran on.
-    # Neither strace of the children nor a watcher thread in them ever saw them set it, so they
-    # most likely inherited it from this process (Python installs no handler for an inherited
-    # SIG_IGN). A shell starts a foreground job with SIGINT at its default: so does this.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def start(*args, cwd):
-    return subprocess.Popen([sys.executable, "-m", "foam_warp.run", *map(str, args)], cwd=cwd, env=env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_sigint)
-
-
-def records(out):
-    """The frame records of a run (a torn last line, an append in progress, left out)."""
-    from foam_warp.io.manifest import read_records
-
-    return read_records(Path(out) / "frames.jsonl")
+    return kill_soak.start(args, cwd, env=env())
 
 
 def wait_for_records(proc, out, n, timeout=120):
@@ -61,34 +40,11 @@ def wait_for_records(proc, out, n, timeout=120):
         time.sleep(0.01)
 
 
-def root_end(out, name):
-    layer = Sdf.Layer.OpenAsAnonymous(str(Path(out) / f"{name}.usda"))
-    return int(layer.endTimeCode)
-
-
-def frame_arrays(path):
-    """Every time-sampled array of a frame layer: (prim, attribute) -> NumPy array."""
-    layer = Sdf.Layer.OpenAsAnonymous(str(path))
-    out = {}
-    for prim in ("/World/Water", "/World/Foam"):
-        for attr in ("positions", "velocities", "ids", "protoIndices", "scales", "accelerations"):
-            p = Sdf.Path(prim).AppendProperty(attr)
-            times = layer.ListTimeSamplesForPath(p)
-            if times:
-                out[(prim, attr)] = np.asarray(layer.QueryTimeSample(p, times[0]))
-    return out
-
-
 def assert_truthful(out, name):
     """The root ends at the last complete frame; the records name the same frames (a kill between
     the record's append and the root's rename may leave them one ahead); every named file exists."""
-    recs = records(out)
-    end = root_end(out, name)
-    last = recs[-1]["frame"] if recs else 0
-    assert [r["frame"] for r in recs] == list(range(1, last + 1))
-    assert last - 1 <= end <= last or (end == 1 and last == 0)
-    for f in range(1, last + 1):
-        assert (Path(out) / "frames" / f"{f:04d}.usdc").is_file()
+    wrong = truthful(out, name)
+    assert wrong is None, wrong
 
 
 def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
