@@ -1,8 +1,10 @@
 """Kill a run at random moments, resume it, and check what a user would find after every kill.
 
-``python -m benchmarks.kill_soak [--seeds 6] [--frames 60] [--out /tmp/kill_soak]`` runs the dam
-break at 12 cells (CPU, adaptive filter, foam on, USD on) once uninterrupted, then, per seed, starts
-it and sends SIGKILL at a random moment 1 to 3.2 s after each start (the start takes about 1 s),
+``python -m benchmarks.kill_soak [--seeds 6] [--frames 60] [--signal KILL|TERM|INT] [--out DIR]``
+runs the dam break at 12 cells (CPU, adaptive filter, foam on, USD on) once uninterrupted, then,
+per seed, starts it and sends the signal at a random moment 1 to 3.2 s after each start (the start
+takes about 1 s; TERM and INT must end it with 143 and 130 and no traceback, unless the run had
+completed and was exiting),
 resuming with ``--resume`` (or starting over while no checkpoint exists) until a run completes.
 The checkpoint interval cycles through 1, 2 and 3 frames with the seed. After every kill the cache
 must be truthful: the records name frames 1..n without a gap, the root ends at n or n - 1 (a kill
@@ -86,8 +88,23 @@ def start(args, cwd: Path, env=None) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
 
 
-def soak(work: Path, seed: int, frames: int, log=print) -> int:
-    """One seed: kills until the run completes, then the comparison. Returns the kill count."""
+SIGNALS = {"KILL": (signal.SIGKILL, -signal.SIGKILL), "TERM": (signal.SIGTERM, 143), "INT": (signal.SIGINT, 130)}
+"""--signal name -> (signal sent, the exit status it must end the run with)."""
+
+
+def _complete(out: Path) -> bool:
+    try:
+        return json.loads((out / "run.json").read_text())["status"] == "complete"
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def soak(work: Path, seed: int, frames: int, sig: str = "KILL", log=print) -> int:
+    """One seed: kills until the run completes, then the comparison. Returns the kill count.
+
+    With ``sig`` TERM or INT the run must also end with its exit status (143, 130) and no
+    traceback, whenever the signal comes (while starting, simulating or closing)."""
+    sent, status = SIGNALS[sig]
     rng = random.Random(seed)
     args = [str(DAM), *SMALL, "--frames", str(frames), "--set", f"output.checkpoint_every={seed % 3 + 1}"]
     out = work / f"run{seed}"
@@ -99,18 +116,24 @@ def soak(work: Path, seed: int, frames: int, log=print) -> int:
         try:
             code = proc.wait(timeout=delay)
         except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
+            proc.send_signal(sent)
+            got = proc.wait(timeout=120)
             code = None
         err = proc.stderr.read()
         if code is None:
+            if got != status and _complete(out):   # the signal came as the finished run exited
+                got = 0
+            if got != 0 and (got != status or "Traceback" in err):
+                raise AssertionError(f"seed {seed}: SIG{sig} after {delay:.2f} s ended the run with {got}: {err[-800:]}")
             kills += 1
             if (out / "frames.jsonl").exists():
                 wrong = truthful(out)
                 if wrong:
                     raise AssertionError(f"seed {seed}, kill {kills} after {delay:.2f} s: {wrong}")
                 fresh = fresh and not any(p.stem.isdigit() for p in (out / "checkpoints").glob("*.npz"))
-            log(f"seed {seed}: kill {kills} after {delay:.2f} s, {len(records(out)) if out.exists() else 0} frames")
+            log(f"seed {seed}: SIG{sig} {kills} after {delay:.2f} s, {len(records(out)) if out.exists() else 0} frames")
+            if got == 0:
+                break
             continue
         if code != 0:
             raise AssertionError(f"seed {seed}: exit {code}: {err[-500:]}")
@@ -132,6 +155,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=6)
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--out", default="/tmp/kill_soak")
+    p.add_argument("--signal", choices=sorted(SIGNALS), default="KILL", help="what to stop the runs with")
     args = p.parse_args(argv)
     work = Path(args.out)
     work.mkdir(parents=True, exist_ok=True)
@@ -144,7 +168,7 @@ def main(argv=None) -> int:
     total = 0
     for seed in range(args.seeds):
         try:
-            kills = soak(work, seed, args.frames)
+            kills = soak(work, seed, args.frames, args.signal)
         except AssertionError as e:
             print(f"FAILED: {e}", file=sys.stderr)
             return 1
