@@ -26,8 +26,9 @@ pressed against the near walls, and one looking past a solid sees the water agai
 depth-map surfaces are the contact, not an air-water surface, and foam does not form there. A
 triangle has E_t = 0 when, within two cells of its centroid towards the camera, the domain ends
 (so a free surface within two cells of a near wall emits nothing either) or a SOLID cell comes
-before any AIR cell (air first is a free surface the solid hides from the camera: it emits). (Without it, 92% of the dam break's foam at frame 6 and 47% at frame 18 was
-emitted onto its front wall, drawn as sheets and lines on the water's face.)
+before any AIR cell (air first is a free surface the solid hides from the camera: it emits).
+Without it, 92% of the dam break's foam at frame 6 and 47% at frame 18 was emitted onto its front
+wall, drawn as sheets and lines on the water's face.
 
 ``rate`` is foam particles per m^2 of candidate surface per second at full weight, dt_e the time
 since the last emission (the frame length, or the step length with ``foam.every_step``) and
@@ -216,8 +217,10 @@ def emission_count_kernel(
         b = tri_world[t, 1]
         c = tri_world[t, 2]
         centroid = (a + b + c) / 3.0
-        if wp.isfinite(a) and wp.isfinite(b) and wp.isfinite(c) and not against_wall_or_solid(
-                cell_type, lower, dx, centroid, eye):
+        free_surface = wp.isfinite(a) and wp.isfinite(b) and wp.isfinite(c)
+        if free_surface:
+            free_surface = not against_wall_or_solid(cell_type, lower, dx, centroid, eye)
+        if free_surface:
             u = sample_velocity(face_u, face_v, face_w, lower, dx, centroid)
             area = 0.5 * wp.abs(wp.dot(wp.cross(b - a, c - a), wp.normalize(centroid - eye)))
             p = (tri_xy[t, 0] + tri_xy[t, 1] + tri_xy[t, 2]) / (3.0 * h)
