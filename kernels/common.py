@@ -73,14 +73,17 @@ def sample_velocity(
 
 
 @wp.func
+def cell_index(lower: wp.vec3, dx: float, x: wp.vec3):
+    """Index of the cell holding ``x``, unclamped (outside the grid past a wall)."""
+    g = (x - lower) / dx
+    return wp.vec3i(int(wp.floor(g[0])), int(wp.floor(g[1])), int(wp.floor(g[2])))
+
+
+@wp.func
 def cell_of(lower: wp.vec3, dx: float, x: wp.vec3, nx: int, ny: int, nz: int):
     """Index of the cell holding ``x``, clamped into the grid."""
-    g = (x - lower) / dx
-    return wp.vec3i(
-        clamp_int(int(wp.floor(g[0])), 0, nx - 1),
-        clamp_int(int(wp.floor(g[1])), 0, ny - 1),
-        clamp_int(int(wp.floor(g[2])), 0, nz - 1),
-    )
+    c = cell_index(lower, dx, x)
+    return wp.vec3i(clamp_int(c[0], 0, nx - 1), clamp_int(c[1], 0, ny - 1), clamp_int(c[2], 0, nz - 1))
 
 
 PCG_INCREMENT = wp.constant(wp.uint32(2891336453))

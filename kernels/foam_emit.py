@@ -50,7 +50,7 @@ the written particles, so they are unique, contiguous per call and stable over t
 """
 import warp as wp
 
-from .common import AIR, SOLID, hash_u32, sample_velocity
+from .common import AIR, SOLID, cell_index, hash_u32, sample_velocity
 from .foam_advect import classify
 from .marching_squares import smooth_ramp
 from .unproject import unproject
@@ -172,13 +172,10 @@ def against_wall_or_solid(cell_type: wp.array3d[wp.int32], lower: wp.vec3, dx: f
     step = wp.normalize(eye - x) * (0.5 * dx)
     seen_air = bool(False)
     for s in range(CONTACT_STEPS):
-        g = (x + step * float(s + 1) - lower) / dx
-        i = int(wp.floor(g[0]))
-        j = int(wp.floor(g[1]))
-        k = int(wp.floor(g[2]))
-        if i < 0 or j < 0 or k < 0 or i >= cell_type.shape[0] or j >= cell_type.shape[1] or k >= cell_type.shape[2]:
+        c = cell_index(lower, dx, x + step * float(s + 1))
+        if wp.min(c) < 0 or c[0] >= cell_type.shape[0] or c[1] >= cell_type.shape[1] or c[2] >= cell_type.shape[2]:
             return True
-        t = cell_type[i, j, k]
+        t = cell_type[c[0], c[1], c[2]]
         if t == SOLID:
             return not seen_air
         if t == AIR:
