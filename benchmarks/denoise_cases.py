@@ -237,11 +237,12 @@ def run_all(device, H: int = 300, W: int = 400, repeat: int = 50) -> list[dict]:
     import warp as wp
 
     device = wp.get_device(device)
-    out = [bench_network(device, "fast", H, W, repeat=repeat if device.is_cuda else 5, temporal=True),
-           bench_network(device, "small", H, W, repeat=repeat if device.is_cuda else 3)]
+    out = [bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True) for p in ("fast", "small")]
     if device.is_cuda:
-        out += [bench_network(device, "fast", H, W, dtype=d, repeat=repeat, temporal=True) for d in ("fp16", "fp32")]
-        out.append(bench_network(device, "fast", H, W, graph=False, repeat=repeat, temporal=True))
+        for p in ("fast", "small"):
+            out += [bench_network(device, p, H, W, dtype=d, repeat=repeat, temporal=True) for d in ("fp16", "fp32")]
+            out.append(bench_network(device, p, H, W, graph=False, repeat=repeat, temporal=True))
+        out.append(bench_network(device, "small", H, W, repeat=repeat))
         out += [bench_network(device, "compact", H, W, repeat=repeat),
                 bench_network(device, "paper", H, W, repeat=repeat),
                 bench_network(device, "paper", H, W, dtype="fp16", repeat=repeat),
@@ -269,6 +270,7 @@ def main(argv=None) -> None:
         return
     import warp as wp
 
+    wp.config.quiet = True  # stdout is the JSON alone
     if args.preset:
         results = [bench_network(args.device, args.preset, args.H, args.W, args.dtype, args.arch, repeat=args.repeat)]
     else:
