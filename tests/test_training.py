@@ -14,7 +14,7 @@ import warp as wp
 import yaml
 from scipy.ndimage import gaussian_filter
 
-from foam_warp.denoise.checkpoint import load_checkpoint
+from foam_warp.denoise.checkpoint import CheckpointError, load_checkpoint
 from training import evaluate, generate
 from training.dataset import (DatasetError, MapStore, PatchDataset, estimate_normalization, read_shard_meta,
                               shard_name, split_frames, write_manifest, write_shard)
@@ -153,6 +153,21 @@ def test_resume_continues_from_last(data_dir, tmp_path):
     assert [h["step"] for h in ckpt["extra"]["history"]] == [0, 2, 4, 6]
     assert ckpt["extra"]["history"][-1]["lr"] == pytest.approx(1e-3 * 0.5 ** 3)
     assert not torch.equal(first["model"]["head.weight"], ckpt["model"]["head.weight"])
+
+
+def test_init_starts_a_new_run_from_a_checkpoints_weights(data_dir, tmp_path):
+    train(_train_args(data_dir, tmp_path / "a", "--steps", "20", "--val-every", "10"))
+    src = load_checkpoint(tmp_path / "a" / "best.pt")
+    metrics = train(_train_args(data_dir, tmp_path / "b", "--steps", "2", "--val-every", "2", "--lr", "1e-12",
+                                "--init", str(tmp_path / "a" / "best.pt")))
+    ckpt = load_checkpoint(tmp_path / "b" / "last.pt")
+    assert ckpt["step"] == 2 and ckpt["config"] == src["config"]  # the normalisation comes with the weights
+    for k, v in src["model"].items():
+        torch.testing.assert_close(ckpt["model"][k], v, atol=1e-6, rtol=0)
+    assert metrics["initial_val_loss"] == pytest.approx(src["extra"]["best_val_loss"], rel=1e-4)
+    with pytest.raises(CheckpointError, match="architecture mismatch"):
+        train(_train_args(data_dir, tmp_path / "c", "--steps", "2", "--preset", "compact",
+                          "--init", str(tmp_path / "a" / "best.pt")))
 
 
 def _cli(*args, env=None):

@@ -10,7 +10,8 @@ the predicted residual and (target - input) in normalised residual units over co
 (ExponentialLR stepped every ``--lr-every`` steps). The validation split is evaluated every
 ``--val-every`` steps; RUN/last.pt (model, config, optimizer, scheduler, step) is written then and
 RUN/best.pt when the validation loss improves, with RUN/history.json, RUN/loss.png and at the end
-RUN/metrics.json (samples per second, losses). ``--resume`` continues from RUN/last.pt.
+RUN/metrics.json (samples per second, losses). ``--resume`` continues from RUN/last.pt; ``--init CKPT``
+starts a new run from a checkpoint's weights (fine-tuning, with a fresh optimiser).
 
 ``--temporal`` trains a network with the previous frame's refined maps as input (model.py) on
 windows of ``--window`` consecutive frames of a run (training/temporal_loss.py): the first frame
@@ -89,6 +90,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--min-steps", type=int, default=0,
                    help="--until-flat applies from this step on (a decaying learning rate flattens the loss early)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if it exists")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="a new run starts from these weights, with their architecture and normalisation "
+                        "(fine-tuning: a fresh optimiser at --lr); not used when --resume finds OUT/last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     if args.steps < 1 or args.batch < 1 or args.val_every < 1 or args.lr_every < 1 or args.epoch_steps < 1:
@@ -221,6 +225,10 @@ def _train(args, ctx: _Dist) -> dict:
         ckpt = load_checkpoint(last)
         config = config_from_checkpoint(last, ckpt)
         check_architecture(last, config, args.arch, args.preset)
+    elif args.init:
+        init = load_checkpoint(args.init)
+        config = config_from_checkpoint(args.init, init)
+        check_architecture(args.init, config, args.arch, args.preset)
     else:
         norm = estimate_normalization(store, train_ids)
         config = network_config(args.arch or "unet", args.preset or "paper", temporal=args.temporal, **norm)
@@ -234,6 +242,8 @@ def _train(args, ctx: _Dist) -> dict:
         start_step = int(ckpt["step"])
         history = list(ckpt["extra"].get("history", []))
         best_val = float(ckpt["extra"].get("best_val_loss", math.inf))
+    elif args.init:
+        load_state(args.init, model, {k: v.float() for k, v in init["model"].items()})
     model.to(device)
     if device.type == "cuda":
         model.to(memory_format=torch.channels_last)

@@ -21,16 +21,18 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # WEIGHTS: the flicker weights trained (run names w02, w05, w1 for 0.02, 0.05, 0.1); TRAIN_DNCNN=0: no DnCNN run,
 # the evaluation's DnCNN is then DNCNN (default training/report/dncnn.pt, the long-trained baseline).
 # VARIANTS="name=checkpoint ...": more networks in the evaluation (for example the shipped weights).
+# INIT=checkpoint / DNCNN_INIT=checkpoint: the temporal runs / the DnCNN run start from these weights (fine-tuning;
+# their preset must be PRESET's); a resume ignores them.
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
 W=(${WEIGHTS:-0.02 0.05 0.1}); NAMES=(); for w in "${W[@]}"; do NAMES+=("w${w#0.}"); done
 if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
 for i in "${!W[@]}"; do
   python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset ${PRESET:-fast} --temporal \
-    --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
+    --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${INIT:+--init "$INIT"} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
 done
 [ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
-  --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} > "$RUNS/dncnn.log" 2>&1 &
+  --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${DNCNN_INIT:+--init "$DNCNN_INIT"} > "$RUNS/dncnn.log" 2>&1 &
 wait; el train 0
 for r in "${NAMES[@]}" "${DN[@]}"; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
 LOGS=(); for r in "${NAMES[@]}" "${DN[@]}"; do LOGS+=("$r" "$r.log"); tar -cf "$OUT/runs_last_$r.tar" -C "$RUNS" "$r/last.pt"; done
