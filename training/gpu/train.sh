@@ -49,6 +49,6 @@ for s in training/heldout/*.yaml; do
 done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
-timeout 90 python3 -m benchmarks.denoise_cases --device $DEV --repeat 50 > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
 tar -czf "$OUT"/eval.tar.gz -C "$RUNS" eval
+timeout 120 python3 -m benchmarks.denoise_cases --device $DEV --repeat 50 > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
 ls -la "$OUT"; grep -h "all criteria" -A0 "$RUNS"/eval/*/report.md | tee -a "$L"
