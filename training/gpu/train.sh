@@ -15,7 +15,7 @@ if [ -n "$FROM" ]; then for t in "$FROM"/runs_best.tar "$FROM"/runs_last*.tar; d
 T0=$(date +%s); L="$OUT"/log14.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a "$L"; }
 DIRS=$(ls -d "$DATA"/r* | grep -v log); DEV=cuda; EV=(--frames 30 --repeats 20 --set domain.resolution=80)
-COMMON=(--batch 16 --lr-every 1500 --lr-gamma 0.8 --val-every 250 --val-patches 256 --steps 100000 --until-flat 0.02 --min-steps ${MIN_STEPS:-15000})
+COMMON=(--batch 16 --lr-every ${LR_EVERY:-1500} --lr-gamma 0.8 --val-every 250 --val-patches 256 --steps 100000 --until-flat 0.02 --min-steps ${MIN_STEPS:-15000})
 if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr-every 20 --lr-gamma 0.75 --val-every 10 --val-patches 4 --steps 60 --until-flat 0.02 --workers 0)
   EV=(--frames 3 --repeats 1 --set domain.resolution=16 --set "screen.resolution=[64,48]"); fi
 # WEIGHTS: the flicker weights trained (run names w02, w05, w1 for 0.02, 0.05, 0.1); TRAIN_DNCNN=0: no DnCNN run,
@@ -23,15 +23,16 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # VARIANTS="name=checkpoint ...": more networks in the evaluation (for example the shipped weights).
 # INIT=checkpoint / DNCNN_INIT=checkpoint: the temporal runs / the DnCNN run start from these weights (fine-tuning;
 # their preset must be PRESET's); a resume ignores them.
+# LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay.
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
 W=(${WEIGHTS:-0.02 0.05 0.1}); NAMES=(); for w in "${W[@]}"; do NAMES+=("w${w#0.}"); done
 if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
 for i in "${!W[@]}"; do
   python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset ${PRESET:-fast} --temporal \
-    --temporal-weight ${W[$i]} --lr 1e-3 --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${INIT:+--init "$INIT"} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
+    --temporal-weight ${W[$i]} --lr ${LR:-1e-3} --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${INIT:+--init "$INIT"} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
 done
-[ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr 3e-4 \
+[ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr ${DNCNN_LR:-3e-4} \
   --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${DNCNN_INIT:+--init "$DNCNN_INIT"} > "$RUNS/dncnn.log" 2>&1 &
 wait; el train 0
 for r in "${NAMES[@]}" "${DN[@]}"; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
