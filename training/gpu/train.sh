@@ -51,5 +51,5 @@ done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
 tar -czf "$OUT"/eval.tar.gz -C "$RUNS" eval
-timeout 120 python3 -m benchmarks.denoise_cases --device $DEV --repeat 50 > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
+timeout ${BENCH_TIMEOUT:-120} python3 -m benchmarks.denoise_cases --device $DEV --repeat ${BENCH_REPEAT:-50} > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
 ls -la "$OUT"; grep -h "all criteria" -A0 "$RUNS"/eval/*/report.md | tee -a "$L"
