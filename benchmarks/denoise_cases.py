@@ -270,7 +270,7 @@ def main(argv=None) -> None:
         return
     import warp as wp
 
-    wp.config.quiet = True  # stdout is the JSON alone
+    wp.config.log_level = wp.LOG_WARNING  # no init banner: stdout is the JSON alone
     if args.preset:
         results = [bench_network(args.device, args.preset, args.H, args.W, args.dtype, args.arch, repeat=args.repeat)]
     else:

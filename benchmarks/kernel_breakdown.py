@@ -81,7 +81,7 @@ def main(argv=None) -> None:
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--out", default=None, help="JSON here, and the markdown table beside it (.md)")
     args = parser.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     result = breakdown(args.scene, args.overrides, args.frames, args.warmup, args.device)
     text = markdown(result)
     print(text)

@@ -143,7 +143,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out-dir", default=None, help="folder on the file system to write to (default: a temporary folder)")
     parser.add_argument("--out", default=None, help="write the result JSON here too")
     args = parser.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     if args.case == "outputs":
         result = bench_outputs(args.device, args.scene, args.frames or 30, args.overrides, out_dir=args.out_dir)
     else:

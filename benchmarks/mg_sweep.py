@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                    help="the whole parameter sweep, or only the default (2, 2, 4) with and without the block level")
     p.add_argument("--out", default="mg_sweep.json")
     args = p.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         p.error("--device cuda: Warp finds no CUDA device here")

@@ -178,7 +178,7 @@ def main(argv=None):
     parser.add_argument("--tolerance", type=float, default=1e-5)
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     for res in args.res:
         for pc in args.preconditioner:

@@ -226,9 +226,7 @@ def main(argv=None) -> dict:
                         help="keep the successful cases already in --out (same suite and device) and run the rest")
     args = parser.parse_args(argv)
 
-    wp.config.quiet = True
-    if hasattr(wp.config, "log_level"):
-        wp.config.log_level = wp.LOG_WARNING
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         parser.error("--device cuda: Warp finds no CUDA device here")

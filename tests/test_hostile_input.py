@@ -160,7 +160,7 @@ def _mkdir_fails(folder: str) -> bool:
 
 COLD_CACHE_PROBE = """
 import warp as wp
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 from foam_warp.preflight import foam_warp_modules, has_cached_binary, kernel_cache_is_cold
 print(kernel_cache_is_cold("cpu"))
 import foam_warp.kernels.forces as forces

@@ -300,7 +300,7 @@ import sys
 import numpy as np
 import warp as wp
 from types import SimpleNamespace
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 wp.config.enable_cpu_blocks = sys.argv[1] == "1"
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.pressure import PressureSolver
