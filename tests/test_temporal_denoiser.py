@@ -199,3 +199,26 @@ def test_temporal_training_cli_stops_when_flat(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert rc == 0 and metrics["temporal"] and metrics["converged_at_step"] is not None
     assert 40 <= metrics["converged_at_step"] == metrics["steps"] < 400   # flat at once, but not before step 40
+
+
+def test_init_makes_a_plain_network_temporal_computing_the_same(tmp_path):
+    """``--temporal --init`` of a non-temporal checkpoint: the previous frame's inputs start at zero
+    weight, so the fine-tuning starts from exactly the plain network."""
+    from test_training import make_synthetic
+    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
+    from training.train import main
+
+    data = make_synthetic(tmp_path / "data", shards=2, frames=6, H=32, W=32)
+    common = ["--data", str(data), "--preset", "small", "--batch", "2", "--patch", "32", "--val-patches", "4",
+              "--no-progress", "--workers", "0"]
+    assert main([*common, "--out", str(tmp_path / "a"), "--steps", "10", "--val-every", "5"]) == 0
+    assert main([*common, "--out", str(tmp_path / "b"), "--steps", "1", "--val-every", "1", "--lr", "1e-12",
+                 "--temporal", "--init", str(tmp_path / "a" / "best.pt")]) == 0
+    plain = build_model_from_checkpoint(tmp_path / "a" / "best.pt")
+    temporal = build_model_from_checkpoint(tmp_path / "b" / "last.pt")
+    assert temporal.config.temporal and not plain.config.temporal
+    x = torch.randn(2, 3, 32, 32, generator=torch.Generator().manual_seed(1))
+    prev = torch.randn(2, 3, 32, 32, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        assert plain(x).abs().max() > 1e-3  # trained: not the zero head of an untrained network
+        torch.testing.assert_close(temporal(torch.cat([x, prev], 1)), plain(x), atol=1e-5, rtol=0)

@@ -45,7 +45,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from foam_warp.denoise.checkpoint import (check_architecture, config_from_checkpoint,
                                           load_checkpoint, load_state, save_checkpoint)
-from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config,
+from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config, temporal_state,
                                      normalize_maps, residual_loss, residual_target)
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
@@ -81,7 +81,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cache", default=None, help="uncompressed cache folder (default DATA/cache)")
     p.add_argument("--temporal", action="store_true",
-                   help="previous-frame input (a new run only; on resume: the checkpoint's)")
+                   help="previous-frame input (a new run only; on resume: the checkpoint's; with --init of a "
+                        "non-temporal checkpoint: its weights, the previous frame's inputs at zero weight)")
     p.add_argument("--window", type=int, default=3, help="frames per temporal training window")
     p.add_argument("--temporal-weight", type=float, default=0.003,
                    help="weight of the frame-to-frame change in the loss (temporal networks)")
@@ -229,6 +230,9 @@ def _train(args, ctx: _Dist) -> dict:
         init = load_checkpoint(args.init)
         config = config_from_checkpoint(args.init, init)
         check_architecture(args.init, config, args.arch, args.preset)
+        init_state = {k: v.float() for k, v in init["model"].items()}
+        if args.temporal and not config.temporal:
+            config, init_state = temporal_state(config, init_state)
     else:
         norm = estimate_normalization(store, train_ids)
         config = network_config(args.arch or "unet", args.preset or "paper", temporal=args.temporal, **norm)
@@ -243,7 +247,7 @@ def _train(args, ctx: _Dist) -> dict:
         history = list(ckpt["extra"].get("history", []))
         best_val = float(ckpt["extra"].get("best_val_loss", math.inf))
     elif args.init:
-        load_state(args.init, model, {k: v.float() for k, v in init["model"].items()})
+        load_state(args.init, model, init_state)
     model.to(device)
     if device.type == "cuda":
         model.to(memory_format=torch.channels_last)

@@ -243,6 +243,15 @@ def build_model(config: NetworkConfig) -> ResidualNet:
     return ResidualUNet(config)
 
 
+def temporal_state(config: NetworkConfig, state: dict) -> tuple[NetworkConfig, dict]:
+    """A non-temporal network's config and weights as a temporal network's that computes the same:
+    the stem's weights for the previous frame's three input channels are zero (fine-tuning then
+    teaches the network to use them). Both architectures read their input through ``stem``."""
+    w = state["stem.weight"]
+    extra = torch.zeros((w.shape[0], 3, *w.shape[2:]), dtype=w.dtype, device=w.device)
+    return dataclasses.replace(config, temporal=True), {**state, "stem.weight": torch.cat([w, extra], dim=1)}
+
+
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
