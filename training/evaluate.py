@@ -303,6 +303,7 @@ def evaluate(args: argparse.Namespace, log=print) -> Path:
                                    f"step {step}, {sum(p.numel() for p in model.parameters())} parameters)")
     import warp as wp
 
+    wp.config.log_level = wp.LOG_WARNING  # no banner or per-module load lines between the progress lines
     device = args.device if args.device is not None else ("cuda:0" if wp.is_cuda_available() else "cpu")
     info["device"] = f"{device} ({wp.get_device(device).name})"
     info["scenes"] = ", ".join(args.scenes)

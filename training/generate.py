@@ -163,11 +163,10 @@ def generate(args: argparse.Namespace, log=print) -> list[Path]:
     """Run this shard's jobs; returns the shard files written now."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    device = args.device
-    if device is None:
-        import warp as wp
+    import warp as wp
 
-        device = "cuda:0" if wp.is_cuda_available() else "cpu"
+    wp.config.log_level = wp.LOG_WARNING  # no banner or per-module load lines between the progress lines
+    device = args.device if args.device is not None else ("cuda:0" if wp.is_cuda_available() else "cpu")
     jobs = shard_jobs(job_list(args.scenes, args.seeds), args.shard)
     log(f"{len(jobs)} jobs in shard {args.shard[0]}/{args.shard[1]} on {device}")
     written = []
