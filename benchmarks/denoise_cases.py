@@ -3,7 +3,9 @@
 The call is what the simulation pays per frame: normalisation, the network, de-normalisation
 and the writes into D*, Z*, reading and writing Warp arrays zero-copy. The maps are synthetic
 (a covered blob with noisy D and Z, about 60% coverage); the weights are the untrained network's
-(the time does not depend on their values). Target: 400x300 under 1 ms on an H100 (issue 14) for the shipped ``fast`` temporal preset.
+(the time does not depend on their values). Target: 400x300 under 1 ms on an H100 for the shipped
+preset (issue 14; the shipped weights are ``compact``, the temporal ``fast`` and ``small`` are the
+candidates under 1 ms).
 
 On CUDA each repetition is timed by CUDA events on Warp's stream (the denoiser runs its captured
 graph there); on the CPU by the host clock around a synchronisation. Results in milliseconds:
@@ -50,7 +52,7 @@ def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dty
                   arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50,
                   temporal: bool = False) -> dict:
     """One MapDenoiser call (network ``arch``/``preset`` at ``dtype``, with the previous frame's
-    maps as input when ``temporal``: the shipped ``fast`` network) on H x W maps."""
+    maps as input when ``temporal``) on H x W maps."""
     import warp as wp
 
     from foam_warp.denoise.infer import MapDenoiser

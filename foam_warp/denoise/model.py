@@ -17,7 +17,8 @@ Architecture (``arch="unet"``, preset ``paper``), for an input of H x W nodes:
 Presets: ``paper`` (above, 51.6M parameters: 206 MB in float32, 103 MB in float16), ``compact``
 (the paper's topology with encoder channels capped at 128: 7.5M parameters, 15 MB in float16),
 ``small`` (3 levels, 32 channels, 1.2M parameters) and ``fast`` (4 levels of 3x3 convolutions,
-32 to 96 channels, 0.3M parameters: the shipped preset, under 1 ms a 400x300 map on an H100).
+32 to 96 channels, 0.4M parameters, 0.74 ms a 400x300 map on an H100 against compact's 1.56 ms).
+The shipped weights are ``compact``.
 DnCNN presets: ``paper`` and ``compact`` are 17 layers of 64 channels, ``small`` 8 of 32.
 
 Temporal input (``temporal=True``, issue 14): three more input channels carry the previous
