@@ -4,8 +4,9 @@ The call is what the simulation pays per frame: normalisation, the network, de-n
 and the writes into D*, Z*, reading and writing Warp arrays zero-copy. The maps are synthetic
 (a covered blob with noisy D and Z, about 60% coverage); the weights are the untrained network's
 (the time does not depend on their values). Target: 400x300 under 1 ms on an H100 for the shipped
-preset (issue 14; the shipped weights are ``compact``, the temporal ``fast`` and ``small`` are the
-candidates under 1 ms).
+preset (issue 14; the shipped weights are ``compact``; ``compact_half``, the same network at half
+resolution, has 3.6 times fewer operations; ``--compile MODE`` adds compiled networks, ``--profile``
+the kernels of one call).
 
 On CUDA each repetition is timed by CUDA events on Warp's stream (the denoiser runs its captured
 graph there); on the CPU by the host clock around a synchronisation. Results in milliseconds:
@@ -50,9 +51,9 @@ def synthetic_maps(device, H: int = 300, W: int = 400, seed: int = 0):
 
 def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dtype: str = "auto",
                   arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50,
-                  temporal: bool = False) -> dict:
+                  temporal: bool = False, compile_mode: str | None = None) -> dict:
     """One MapDenoiser call (network ``arch``/``preset`` at ``dtype``, with the previous frame's
-    maps as input when ``temporal``) on H x W maps."""
+    maps as input when ``temporal``, compiled with ``compile_mode``) on H x W maps."""
     import warp as wp
 
     from foam_warp.denoise.infer import MapDenoiser
@@ -60,10 +61,10 @@ def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dty
 
     device = wp.get_device(device)
     model = build_model(network_config(arch, preset, temporal=temporal))
-    den = MapDenoiser(model, device, precision=dtype, graph=graph)
+    den = MapDenoiser(model, device, precision=dtype, graph=graph, compile_mode=compile_mode)
     maps = synthetic_maps(device, H, W)
     if device.is_cuda:
-        den(maps)  # capture
+        den(maps)  # compile, capture
         for _ in range(warmup):
             den(maps)
         start = wp.Event(device, enable_timing=True)
@@ -81,9 +82,49 @@ def bench_network(device, preset: str = "paper", H: int = 300, W: int = 400, dty
 
         result = measure(lambda: den(maps), device, warmup=min(warmup, 2), repeat=repeat) | {
             "timing": "host clock around sync"}
-    return {"case": f"denoise_{arch}_{preset}" + ("_temporal" if temporal else ""), "device": f"{device.alias} ({device.name})", "H": H, "W": W,
+    name = f"denoise_{arch}_{preset}" + ("_temporal" if temporal else "") + (f"_compiled_{compile_mode}" if compile_mode else "")
+    return {"case": name, "device": f"{device.alias} ({device.name})", "H": H, "W": W,
             "arch": arch, "preset": preset, "precision": den.precision, "graph": den._graph is not None,
-            "parameters": count_parameters(model), **result}
+            "compiled": den.compiled, "parameters": count_parameters(model), **result}
+
+
+def profile_network(device, preset: str = "fast", H: int = 300, W: int = 400, dtype: str = "auto",
+                    temporal: bool = True, compile_mode: str | None = None, calls: int = 10, top: int = 15) -> dict:
+    """Where one MapDenoiser call spends its time: torch.profiler over ``calls`` eager calls (no
+    CUDA graph, so every kernel is its own event), the ``top`` kernels (CUDA) or operators (CPU)
+    by time, per call. ``kernel_ms_per_call`` is the sum over all of them: the graph's floor."""
+    import torch
+    import warp as wp
+    from torch.profiler import ProfilerActivity, profile
+
+    from foam_warp.denoise.infer import MapDenoiser
+    from foam_warp.denoise.model import build_model, network_config
+
+    device = wp.get_device(device)
+    den = MapDenoiser(build_model(network_config("unet", preset, temporal=temporal)), device, precision=dtype,
+                      graph=False, compile_mode=compile_mode)
+    maps = synthetic_maps(device, H, W)
+    for _ in range(3):
+        den(maps)
+    wp.synchronize_device(device)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.is_cuda else [])
+    with profile(activities=activities) as prof:
+        for _ in range(calls):
+            den(maps)
+        wp.synchronize_device(device)
+    if device.is_cuda:
+        rows = [e for e in prof.key_averages() if e.device_type == torch.autograd.DeviceType.CUDA]
+        time_us = [e.self_device_time_total for e in rows]
+    else:
+        rows = list(prof.key_averages())
+        time_us = [e.self_cpu_time_total for e in rows]
+    order = sorted(range(len(rows)), key=lambda i: -time_us[i])
+    return {"case": f"profile_unet_{preset}" + ("_temporal" if temporal else "") + (f"_compiled_{compile_mode}" if compile_mode else ""),
+            "device": f"{device.alias} ({device.name})", "precision": den.precision, "compiled": den.compiled,
+            "kernel_ms_per_call": sum(time_us) / calls / 1e3,
+            "kernels_per_call": sum(rows[i].count for i in range(len(rows))) / calls,
+            "top": [{"name": rows[i].key[:120], "per_call": rows[i].count / calls, "ms_per_call": time_us[i] / calls / 1e3}
+                    for i in order[:top]]}
 
 
 def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400, dtype: str = "bf16",
@@ -234,14 +275,23 @@ def run_torch_only(device="cuda", H: int = 300, W: int = 400, repeat: int = 50) 
     return out
 
 
-def run_all(device, H: int = 300, W: int = 400, repeat: int = 50) -> list[dict]:
-    """Every case of this file on one device (the paper preset only on CUDA: minutes on a CPU)."""
+def run_all(device, H: int = 300, W: int = 400, repeat: int = 50, compile_mode: str | None = None,
+            profile: bool = False) -> list[dict]:
+    """Every case of this file on one device (the paper preset only on CUDA: minutes on a CPU).
+    compile_mode: also the temporal fast and compact_half networks compiled so. profile: also
+    profile_network of those two (eager, and compiled with compile_mode)."""
     import warp as wp
 
     device = wp.get_device(device)
-    out = [bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True) for p in ("fast", "small")]
+    out = [bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True)
+           for p in ("fast", "small", "compact_half", "compact")]
+    for p in ("fast", "compact_half") if compile_mode else ():
+        out.append(bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True,
+                                 compile_mode=compile_mode))
+    for p in ("fast", "compact_half") if profile else ():
+        out += [profile_network(device, p, H, W, compile_mode=m) for m in dict.fromkeys([None, compile_mode])]
     if device.is_cuda:
-        for p in ("fast", "small"):
+        for p in ("fast", "small", "compact_half"):
             out += [bench_network(device, p, H, W, dtype=d, repeat=repeat, temporal=True) for d in ("fp16", "fp32")]
             out.append(bench_network(device, p, H, W, graph=False, repeat=repeat, temporal=True))
         out.append(bench_network(device, "small", H, W, repeat=repeat))
@@ -265,6 +315,9 @@ def main(argv=None) -> None:
     parser.add_argument("--arch", default="unet")
     parser.add_argument("--dtype", default="auto")
     parser.add_argument("--torch-only", action="store_true", help="bench_model cases (no Warp)")
+    parser.add_argument("--compile", default=None, metavar="MODE",
+                        help="also time the networks compiled with this torch.compile mode (e.g. default)")
+    parser.add_argument("--profile", action="store_true", help="also the kernels of one call (profile_network)")
     args = parser.parse_args(argv)
     if args.torch_only:
         results = run_torch_only(args.device, args.H, args.W, args.repeat)
@@ -274,9 +327,13 @@ def main(argv=None) -> None:
 
     wp.config.log_level = wp.LOG_WARNING  # no init banner: stdout is the JSON alone
     if args.preset:
-        results = [bench_network(args.device, args.preset, args.H, args.W, args.dtype, args.arch, repeat=args.repeat)]
+        results = [bench_network(args.device, args.preset, args.H, args.W, args.dtype, args.arch, repeat=args.repeat,
+                                 compile_mode=args.compile)]
+        if args.profile:
+            results.append(profile_network(args.device, args.preset, args.H, args.W, args.dtype, temporal=False,
+                                           compile_mode=args.compile))
     else:
-        results = run_all(args.device, args.H, args.W, args.repeat)
+        results = run_all(args.device, args.H, args.W, args.repeat, args.compile, args.profile)
     print(json.dumps({"warp": wp.__version__, "torch": torch.__version__, "results": results}, indent=2))
 
 

@@ -1,6 +1,6 @@
 """Train the map denoiser on Warp-generated map pairs (Kim & Kim 2022, Eq 7).
 
-    python -m training.train --data DIR --out RUN [--preset paper|compact|small] [--arch unet|dncnn]
+    python -m training.train --data DIR --out RUN [--preset paper|compact|compact_half|small|fast] [--arch unet|dncnn]
         [--steps N] [--batch B] [--lr LR] [--resume]
     torchrun --nproc_per_node=G -m training.train --data DIR --out RUN ...      (DDP, one GPU each)
 

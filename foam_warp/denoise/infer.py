@@ -9,7 +9,10 @@ On CUDA the fast path is: a copy of the network with its body in bf16 (stem in f
 model.py), channels-last memory, cuDNN autotuning, and the whole call (normalisation, network,
 de-normalisation, writes) captured once in a torch CUDA graph and replayed afterwards. The first
 call on a given MapState captures (it synchronises the device once); if capture fails the
-denoiser warns and runs eagerly. On CPU it runs eagerly in float32.
+denoiser warns and runs eagerly. On CPU it runs eagerly in float32. ``compile_mode="default"`` (or
+another ``torch.compile`` mode) compiles the network first, fusing its element-wise work (the
+ReLUs, padding, concatenations) into few kernels; the first call then takes the compilation's
+seconds to minutes, and if compiling fails the denoiser warns and runs the network uncompiled.
 
 A temporal network (``config.temporal``) also reads the previous frame's D*, Z* and writes this
 frame's into its ``TemporalState`` (Warp arrays, so a simulation checkpoint saves them and a
@@ -78,12 +81,13 @@ class MapDenoiser:
     device: Warp device (or its name) of the maps. precision: "auto" (bf16 on CUDA, fp32 on CPU),
     "bf16", "fp16" or "fp32". graph: capture the call in a CUDA graph on CUDA. shape: the maps'
     (Ny, Nx), so a temporal network's state exists before the first call (a checkpoint restores
-    into it); default: allocated at the first call.
+    into it); default: allocated at the first call. compile_mode: a ``torch.compile`` mode for the
+    network ("default", "max-autotune-no-cudagraphs", ...; the CUDA graph is this class's), None: eager.
     Raises CheckpointError(path, reason) for a missing, corrupt or mismatched checkpoint.
     """
 
     def __init__(self, checkpoint="default", device="cpu", precision: str = "auto", graph: bool = True,
-                 shape: tuple[int, int] | None = None):
+                 shape: tuple[int, int] | None = None, compile_mode: str | None = None):
         import warp as wp
 
         self.device = wp.get_device(device)
@@ -104,6 +108,11 @@ class MapDenoiser:
         if is_cuda:
             torch.backends.cudnn.benchmark = True
         self.model = prepare_inference(model, self.torch_device, _PRECISIONS[precision], channels_last=is_cuda)
+        self.compiled = compile_mode is not None
+        """Whether the network runs compiled (False after a failed compilation)."""
+        self._compile_checked = False
+        if self.compiled:
+            self.model = torch.compile(self.model, mode=compile_mode, dynamic=False)
         self.use_graph = graph and is_cuda and os.environ.get("FOAM_WARP_DENOISE_GRAPH", "1") != "0"
         self._graph = None
         self._graph_key = None
@@ -147,9 +156,22 @@ class MapDenoiser:
                 raise ValueError(f"map shapes differ: {[x.shape for x in arrays]}")
         return tuple(wp.to_torch(a, requires_grad=False) for a in arrays)
 
+    def _network(self, D, Z, M, prev):
+        if not self.compiled or self._compile_checked:
+            return denoise_arrays(self.model, D, Z, M, prev=prev)
+        try:  # the first call compiles; the state is only written after the network returns
+            out = denoise_arrays(self.model, D, Z, M, prev=prev)
+        except Exception as e:  # compiling is an optimisation: any failure falls back to the eager network
+            warnings.warn(f"MapDenoiser: torch.compile failed ({type(e).__name__}: {str(e)[:300]}); running uncompiled",
+                          RuntimeWarning, stacklevel=4)
+            self.model, self.compiled = self.model._orig_mod, False
+            out = denoise_arrays(self.model, D, Z, M, prev=prev)
+        self._compile_checked = True
+        return out
+
     def _run(self, D, Z, M, out_D, out_Z, *state) -> None:
         with torch.no_grad():
-            Ds, Zs = denoise_arrays(self.model, D, Z, M, prev=state or None)
+            Ds, Zs = self._network(D, Z, M, state or None)
             out_D.copy_(Ds)
             out_Z.copy_(Zs)
             if state:

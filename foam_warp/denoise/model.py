@@ -16,9 +16,17 @@ Architecture (``arch="unet"``, preset ``paper``), for an input of H x W nodes:
 
 Presets: ``paper`` (above, 51.6M parameters: 206 MB in float32, 103 MB in float16), ``compact``
 (the paper's topology with encoder channels capped at 128: 7.5M parameters, 15 MB in float16),
+``compact_half`` (``compact`` on the half-resolution map, see below: 3.6 times fewer operations),
 ``small`` (3 levels, 32 channels, 1.2M parameters) and ``fast`` (4 levels of 3x3 convolutions,
 32 to 96 channels, 0.4M parameters, 0.74 ms a 400x300 map on an H100 against compact's 1.56 ms).
 The shipped weights are ``compact``.
+
+Half resolution (``unshuffle=2``, preset ``compact_half``): the paper's network takes a map of half
+the size (below). Here the map is pixel-unshuffled instead of downsampled: each 2x2 block of
+nodes becomes one node with 4 times the channels (3 -> 12, or 6 -> 24 when temporal), so nothing
+is lost. The U-Net runs at half resolution, its head predicts the 2 x 4 residuals of each block,
+and a pixel shuffle puts them back at full resolution (as FFDNet, Zhang et al. 2018, does). No
+convolution runs at full resolution, which is where ``compact`` spends half its operations.
 DnCNN presets: ``paper`` and ``compact`` are 17 layers of 64 channels, ``small`` 8 of 32.
 
 Temporal input (``temporal=True``, issue 14): three more input channels carry the previous
@@ -45,8 +53,8 @@ checkpoint's config):
   (target - input) in normalised units, so both channels weigh alike in the loss;
 - D* is clamped at 0 (an acceleration magnitude); uncovered nodes stay uncovered: D* = 0, Z* = +inf.
 
-Any map size works: the input is zero-padded on the right and bottom to a multiple of 2^levels
-(zero is what an uncovered node looks like) and the output cropped back.
+Any map size works: the input is zero-padded on the right and bottom to a multiple of
+unshuffle x 2^levels (zero is what an uncovered node looks like) and the output cropped back.
 """
 from __future__ import annotations
 
@@ -59,13 +67,15 @@ import torch.nn.functional as F
 from torch import nn
 
 ARCHS = ("unet", "dncnn")
-PRESETS = ("paper", "compact", "small", "fast")
+PRESETS = ("paper", "compact", "compact_half", "small", "fast")
 
 _PRESET_FIELDS = {
     ("unet", "paper"): dict(kernel=5, channels=(64, 128, 256, 512, 512), convs=(2, 2, 3, 3, 4),
                             decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2)),
     ("unet", "compact"): dict(kernel=5, channels=(64, 128, 128, 128, 128), convs=(2, 2, 3, 3, 4),
                               decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2)),
+    ("unet", "compact_half"): dict(kernel=5, channels=(64, 128, 128, 128, 128), convs=(2, 2, 3, 3, 4),
+                                   decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2), unshuffle=2),
     ("unet", "small"): dict(kernel=5, channels=(32, 64, 128), convs=(2, 2, 2),
                             decoder_channels=32, decoder_convs=(2, 2, 2)),
     ("unet", "fast"): dict(kernel=3, channels=(32, 48, 64, 96), convs=(2, 2, 2, 2),
@@ -88,6 +98,8 @@ class NetworkConfig:
     d_scale: D normalisation (m/s). res_scale_d, res_scale_z: residual units (dimensionless).
     z_eps: floor of the per-map depth standard deviation.
     temporal: the previous frame's refined maps are three more inputs (module docstring).
+    unshuffle (unet): the network runs on the map pixel-unshuffled by this factor (1: off; 2: the
+    half-resolution map of ``compact_half``, module docstring).
     """
 
     arch: str = "unet"
@@ -102,6 +114,7 @@ class NetworkConfig:
     res_scale_z: float = 1.0
     z_eps: float = 1e-6
     temporal: bool = False
+    unshuffle: int = 1
 
     def __post_init__(self):
         if self.arch not in ARCHS:
@@ -116,6 +129,10 @@ class NetworkConfig:
             raise ValueError("dncnn needs at least 2 layers")
         if not isinstance(self.temporal, bool):
             raise ValueError(f"temporal must be true or false, got {self.temporal!r}")
+        if not isinstance(self.unshuffle, int) or isinstance(self.unshuffle, bool) or self.unshuffle < 1:
+            raise ValueError(f"unshuffle must be an integer >= 1, got {self.unshuffle!r}")
+        if self.arch == "dncnn" and self.unshuffle != 1:
+            raise ValueError("dncnn runs at the map's resolution: unshuffle must be 1")
         for name in ("d_scale", "res_scale_d", "res_scale_z", "z_eps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -128,7 +145,7 @@ class NetworkConfig:
 
     @property
     def levels(self) -> int:
-        """Number of 2x poolings (the map is padded to a multiple of 2**levels)."""
+        """Number of 2x poolings (the map is padded to a multiple of unshuffle * 2**levels)."""
         return len(self.channels) if self.arch == "unet" else 0
 
     def to_dict(self) -> dict:
@@ -199,7 +216,8 @@ class ResidualUNet(ResidualNet):
             raise ValueError(f"ResidualUNet needs arch 'unet', got {config.arch!r}")
         self.config = config
         k, ch, dc = config.kernel, config.channels, config.decoder_channels
-        self.stem = _conv(config.in_channels, ch[0], k)
+        s = config.unshuffle
+        self.stem = _conv(config.in_channels * s * s, ch[0], k)
         self.encoder = nn.ModuleList()
         for i, (c, n) in enumerate(zip(ch, config.convs)):
             cin = ch[0] if i == 0 else ch[i - 1]
@@ -218,12 +236,15 @@ class ResidualUNet(ResidualNet):
                 layers += [_conv(dc, dc, k), nn.ReLU(inplace=True)]
             self.decoder.append(nn.Sequential(*layers))
             cin = dc
-        self.head = _zero_conv(dc, 2, k)
+        self.head = _zero_conv(dc, 2 * s * s, k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2:]
-        m = 2 ** self.config.levels
+        s = self.config.unshuffle
+        m = s * 2 ** self.config.levels
         x = F.pad(x, (0, (-width) % m, 0, (-height) % m))
+        if s > 1:
+            x = F.pixel_unshuffle(x, s)
         h = self._run_stem(x)
         skips = []
         for stage in self.encoder:
@@ -232,7 +253,10 @@ class ResidualUNet(ResidualNet):
             h = self.pool(h)
         for up, decode, skip in zip(self.up, self.decoder, reversed(skips)):
             h = decode(torch.cat([up(h), skip], dim=1))
-        return self.head(h)[..., :height, :width].float()
+        r = self.head(h)
+        if s > 1:
+            r = F.pixel_shuffle(r, s)
+        return r[..., :height, :width].float()
 
 
 def build_model(config: NetworkConfig) -> ResidualNet:
@@ -247,10 +271,11 @@ def build_model(config: NetworkConfig) -> ResidualNet:
 def temporal_state(config: NetworkConfig, state: dict) -> tuple[NetworkConfig, dict]:
     """A non-temporal network's config and weights as a temporal network's that computes the same:
     the stem's weights for the previous frame's three input channels are zero (fine-tuning then
-    teaches the network to use them). Both architectures read their input through ``stem``."""
+    teaches the network to use them). Both architectures read their input through ``stem``; the
+    previous frame's channels come after this frame's, also pixel-unshuffled (channel c of the
+    map becomes channels c*s*s .. (c+1)*s*s - 1), so the stem gains as many input channels as it has."""
     w = state["stem.weight"]
-    extra = torch.zeros((w.shape[0], 3, *w.shape[2:]), dtype=w.dtype, device=w.device)
-    return dataclasses.replace(config, temporal=True), {**state, "stem.weight": torch.cat([w, extra], dim=1)}
+    return dataclasses.replace(config, temporal=True), {**state, "stem.weight": torch.cat([w, torch.zeros_like(w)], dim=1)}
 
 
 def count_parameters(model: nn.Module) -> int:

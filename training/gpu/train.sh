@@ -1,16 +1,18 @@
 #!/bin/bash
-# Issue 14, step 2 of 2 on the GPU machine (after training/gpu/data.sh): train the fast temporal
-# network at three flicker weights and the DnCNN baseline at once on the one GPU, each until its
+# Issue 14, step 2 of 2 on the GPU machine (after training/gpu/data.sh): train temporal networks
+# (default: the fast preset at three flicker weights) and the DnCNN baseline at once on the one GPU, each until its
 # validation loss is flat (2% over the last fifth of the steps, from MIN_STEPS on) or MINUTES pass
 # (a later call resumes: RESUME=1 adds --resume); then evaluate all
 # on the three held-out scenes (one process per scene) and time every preset. OUT=results folder.
 # SMALL=1: a CPU smoke test of this script. PHASE=train or PHASE=eval: that half only (default both).
 DATA="${DATA:-/tmp/d14}"; RUNS="${RUNS:-/tmp/r14}"; OUT="${OUT:-results/issue14}"; MINUTES="${MINUTES:-8}"
 mkdir -p "$OUT" "$RUNS"; export PYTHONUNBUFFERED=1
-# FROM=folder holding an earlier call's runs_best.tar and runs_last_<run>.tar files (on a fresh machine: carried in
-# a git-ignored folder, after training/gpu/data.sh has made the data again): unpacked into RUNS, and the runs resume.
-# (one runs_last_<run>.tar per run, so each stays under the 16 MB a returned file may have)
-if [ -n "$FROM" ]; then for t in "$FROM"/runs_best.tar "$FROM"/runs_last*.tar; do
+# FROM=folder holding an earlier call's runs_best_<run>.tar and runs_last_<run>.tar files (on a fresh machine: carried
+# in a git-ignored folder, after training/gpu/data.sh has made the data again): unpacked into RUNS, and the runs resume.
+# One tar per run and file, so each stays under the 16 MB a returned file may have: best.pt goes in float16, and a
+# last.pt over 15 MB (Adam's state of a compact-sized network) stays in RUNS only: on a warm machine (/tmp is kept
+# between calls a few seconds apart) RESUME=1 resumes it, on a fresh one such a run cannot resume.
+if [ -n "$FROM" ]; then for t in "$FROM"/runs_best_*.tar "$FROM"/runs_last_*.tar; do
   [ -f "$t" ] || { echo "FROM=$FROM: no $(basename "$t")" >&2; exit 2; }; tar -xf "$t" -C "$RUNS"; done; RESUME=1; fi
 T0=$(date +%s); L="$OUT"/log14.txt
 el() { echo "$1 rc=$2 $(( $(date +%s)-T0 ))s" | tee -a "$L"; }
@@ -25,19 +27,27 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # their preset must be PRESET's); a resume ignores them.
 # LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay.
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
-W=(${WEIGHTS:-0.02 0.05 0.1}); NAMES=(); for w in "${W[@]}"; do NAMES+=("w${w#0.}"); done
+# NETS="name:preset:weight[:init] ...": the temporal runs one by one instead (default: one per WEIGHTS entry, named
+# w02, w05, w1, of PRESET, starting from INIT). Example: NETS="half:compact_half:0.02 ct:compact:0.02:foam_warp/denoise/weights/default.pt".
+if [ -z "$NETS" ]; then for w in ${WEIGHTS:-0.02 0.05 0.1}; do NETS+="w${w#0.}:${PRESET:-fast}:$w:$INIT "; done; fi
+NAMES=(); for n in $NETS; do NAMES+=("${n%%:*}"); done
 if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
-for i in "${!W[@]}"; do
-  python3 -m training.train --data $DIRS --out "$RUNS/${NAMES[$i]}" --arch unet --preset ${PRESET:-fast} --temporal \
-    --temporal-weight ${W[$i]} --lr ${LR:-1e-3} --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${INIT:+--init "$INIT"} > "$RUNS/${NAMES[$i]}.log" 2>&1 &
+for n in $NETS; do IFS=: read -r name preset w init <<< "$n"
+  python3 -m training.train --data $DIRS --out "$RUNS/$name" --arch unet --preset $preset --temporal \
+    --temporal-weight $w --lr ${LR:-1e-3} --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${init:+--init "$init"} > "$RUNS/$name.log" 2>&1 &
 done
 [ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr ${DNCNN_LR:-3e-4} \
   --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${DNCNN_INIT:+--init "$DNCNN_INIT"} > "$RUNS/dncnn.log" 2>&1 &
 wait; el train 0
 for r in "${NAMES[@]}" "${DN[@]}"; do echo "$r: $(cat $RUNS/$r/metrics.json 2>/dev/null | tr -d '\n ' | head -c 600)" | tee -a "$L"; tail -2 $RUNS/$r.log >> "$L"; done
-LOGS=(); for r in "${NAMES[@]}" "${DN[@]}"; do LOGS+=("$r" "$r.log"); tar -cf "$OUT/runs_last_$r.tar" -C "$RUNS" "$r/last.pt"; done
-tar -cf "$OUT"/runs_best.tar -C "$RUNS" --exclude=last.pt "${LOGS[@]}"
+P="$RUNS/pack"; for r in "${NAMES[@]}" "${DN[@]}"; do
+  rm -rf "$P/$r"; mkdir -p "$P/$r"; cp "$RUNS/$r.log" "$P/"; (cd "$RUNS/$r" && cp history.json metrics.json loss.png "$P/$r/" 2>/dev/null)
+  python3 -m training.export "$RUNS/$r" --out "$P/$r/best.pt" >> "$L" 2>&1; rm -f "$P/$r/MODEL_CARD.md"
+  tar -cf "$OUT/runs_best_$r.tar" -C "$P" "$r" "$r.log"
+  if [ "$(stat -c %s "$RUNS/$r/last.pt" 2>/dev/null || echo 0)" -lt 15000000 ]; then tar -cf "$OUT/runs_last_$r.tar" -C "$RUNS" "$r/last.pt"
+  else echo "$r/last.pt: $(( $(stat -c %s "$RUNS/$r/last.pt" 2>/dev/null || echo 0) / 1000000 )) MB, kept in $RUNS only (RESUME=1 on this warm machine resumes it)" | tee -a "$L"; fi
+done
 tar -czf "$OUT"/data_manifests.tar.gz -C "$DATA" $(cd "$DATA" && ls -d r*/manifest.json gen_*.log 2>/dev/null)
 fi
 [ "$PHASE" = train ] && exit 0
