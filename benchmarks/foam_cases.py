@@ -101,10 +101,11 @@ def bench_candidates_marching(device, nx: int = 400, ny: int = 300, repeat: int 
     camera = _camera(nx, ny)
     maps = _synthetic_maps(camera, device)
     tris = TriangleState.allocate(nx, ny, device)
+    defaults = _foam_config(0)
 
     def run():
-        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, camera, 0.01, (2.0, 15.0),
-                                            (3.0, 20.0), maps.candidate)
+        marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, camera, 0.01, defaults.acceleration,
+                                            defaults.curvature, maps.candidate)
         marching_squares.marching_squares(maps.candidate, camera.spacing, tris.cell_tris, tris.cell_offset,
                                           tris.tri_xy, tris.tri_count)
 

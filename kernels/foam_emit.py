@@ -17,7 +17,8 @@ depth discontinuities do not inflate it):
 
     u_t   = grid velocity at x_t (trilinear on the MAC faces), m/s
     We_t  = rho |u_t|^2 L / sigma        (rho = 1000 kg/m^3, sigma = 0.0728 N/m, L = 1 cm)
-    C_t   = C* bilinear at (x_t'/h, y_t'/h)  (the Eq 12 weight in [0, 1], kernels/marching_squares.py)
+    C_t   = cell_weight of the lattice cell holding (x_t'/h, y_t'/h): the mean Eq 12 weight C* of
+            the cell's corners over the fraction of the cell its triangles fill (kernels/marching_squares.py)
     E_t   = rate * A_t * C_t * ramp(We_t; We_lo, We_hi) * dt_e
     n_t   = floor(E_t) + [xi_t < E_t - floor(E_t)]
 
@@ -34,9 +35,10 @@ wall, drawn as sheets and lines on the water's face.
 since the last emission (the frame length, or the step length with ``foam.every_step``) and
 xi_t uniform in [0, 1) (stochastic rounding, so E[n_t] = E_t). L is a physical length, the
 size of a crest or droplet (1 cm: water at 1 m/s has We = 137), not the triangle's size, so We
-does not change with the screen resolution; the area A_t is world area, so the total
-sum_t E_t is the integral of rate * C* * ramp(We) over the candidate surface times dt_e and does
-not change with the grid or screen resolution, the frame rate, the substeps or every_step.
+does not change with the screen resolution; the area A_t is world area and C_t spreads each node's C* over
+its cells' triangles, so the total sum_t E_t is the integral of rate * C* * ramp(We) over the
+candidate surface times dt_e and does not change with the grid or screen resolution, the frame
+rate, the substeps or every_step.
 The paper's hard cut on the triangle count is gone: the total is capped by the capacity only.
 
 **Positions and state.** Particle k of triangle t sits at
@@ -52,7 +54,7 @@ import warp as wp
 
 from .common import AIR, SOLID, cell_index, hash_u32, sample_velocity
 from .foam_advect import classify
-from .marching_squares import smooth_ramp
+from .marching_squares import cell_weight, smooth_ramp
 from .unproject import unproject
 
 WATER_DENSITY = 1000.0
@@ -148,20 +150,6 @@ def stream(seed: wp.uint32, frame: int, tri: int, k: int):
 
 
 @wp.func
-def node_bilinear(field: wp.array2d[float], gx: float, gy: float):
-    """``field`` (Ny, Nx) bilinear at lattice coordinates (gx, gy), clamped into the lattice."""
-    ny = field.shape[0]
-    nx = field.shape[1]
-    i = wp.max(wp.min(int(wp.floor(gx)), nx - 2), 0)
-    j = wp.max(wp.min(int(wp.floor(gy)), ny - 2), 0)
-    fx = wp.clamp(gx - float(i), 0.0, 1.0)
-    fy = wp.clamp(gy - float(j), 0.0, 1.0)
-    bottom = field[j, i] * (1.0 - fx) + field[j, i + 1] * fx
-    top = field[j + 1, i] * (1.0 - fx) + field[j + 1, i + 1] * fx
-    return bottom * (1.0 - fy) + top * fy
-
-
-@wp.func
 def against_wall_or_solid(cell_type: wp.array3d[wp.int32], lower: wp.vec3, dx: float, x: wp.vec3, eye: wp.vec3):
     """Whether the surface point ``x`` is the water's contact with a wall or a solid as the camera
     at ``eye`` sees it, looking along two cells from ``x`` towards the camera (four half-cell
@@ -221,7 +209,9 @@ def emission_count_kernel(
             u = sample_velocity(face_u, face_v, face_w, lower, dx, centroid)
             area = 0.5 * wp.abs(wp.dot(wp.cross(b - a, c - a), wp.normalize(centroid - eye)))
             p = (tri_xy[t, 0] + tri_xy[t, 1] + tri_xy[t, 2]) / (3.0 * h)
-            weight = node_bilinear(candidate, p[0], p[1])
+            ci = wp.max(wp.min(int(wp.floor(p[0])), candidate.shape[1] - 2), 0)
+            cj = wp.max(wp.min(int(wp.floor(p[1])), candidate.shape[0] - 2), 0)
+            weight = cell_weight(candidate, cj, ci)
             weber = weber_per_speed2 * wp.dot(u, u)
             e = wp.min(rate_dt * area * weight * smooth_ramp(weber, weber_lo, weber_hi), MAX_EXPECTED)
             f = wp.floor(e)

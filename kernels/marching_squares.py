@@ -17,13 +17,21 @@ lo = hi = gamma / dt_D and lo = hi = beta. **Departure:** the paper thresholds F
 der Laan's curvature, one node apart); that F* sees the spheres of single particles on a map
 whose nodes are finer than the particles and not on a coarser one, so the foam changed threefold
 between 200x150 and 400x300 maps. ``k`` is the same mean curvature (1/m) of the same denoised
-depth Z*, measured over a fixed world length R = 5 cm instead of one node: for
+depth Z*, measured over a fixed world length R = 7.5 cm instead of one node: for
 w = w0 + s^2 / (2 rho) the mean view depth over a ring of radius R exceeds that over the ring of
 radius R/2 by (<s^2>_R - <s^2>_R/2) / (2 rho), so k = 2 (<w>_R - <w>_R/2) / (<s^2>_R - <s^2>_R/2)
 (a sphere of radius rho facing the camera gives k = 1/rho, like F*). F* is still computed and written to the maps.
 
-Marching squares fills the region {C* > 0} with triangles (emission weights each triangle by C*
-sampled at its centroid, kernels/foam_emit.py). Cell (j, i) is the
+Marching squares fills the region {C* > 0} with triangles; emission (kernels/foam_emit.py) weights
+the triangles of cell (j, i) by ``cell_weight``: the mean C* of the cell's four corners over the
+fraction of the cell its triangles fill. A cell's triangles then carry the cell's share of the
+integral of C* (each node's C* times its node area, a quarter to each of the node's four cells),
+so the candidate surface that emits is sum_nodes C* x node area at any map resolution, however
+thin or spotty the region {C* > 0} is. (Weighting each triangle by C* at its centroid, as before,
+counts an isolated candidate node at 35% of its area: 4 corner triangles of 1/8 cell with C* at
+1 - 1/6 of the way to the outside nodes. The region gets spottier at finer grids and coarser maps,
+so the dam break's foam changed by 71% from grid 32 to 64 and by 34% from 200x150 to 400x300
+screens, where the integral of C* changes by 13% and 3.5%.) Cell (j, i) is the
 square between nodes (i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1) (corners c0..c3,
 counter-clockwise with x to the right and y up); node (i, j) sits at pixel (i*h, j*h). Walking
 the cell's boundary c0, e0, c1, e1, c2, e2, c3, e3 (e_k the midpoint of the edge from c_k to
@@ -42,11 +50,16 @@ order within a cell) and the triangle count stays on the device.
 """
 import warp as wp
 
-CURVATURE_SCALE = 0.05
+CURVATURE_SCALE = 0.075
 """R (m, world) of ``crest_curvature``: the scale of a crest, coarser than the particles' bumps
-(which a fine map resolves and a coarse one does not), so the criterion does not change with the
-screen resolution (benchmarks/foam_defaults.py measures it)."""
-MAX_RING_NODES = wp.constant(12.0)
+(which a fine map resolves and a coarse one does not) and than the blobs a 32-cell grid's surface
+breaks into, so the criterion changes neither with the screen nor with the grid resolution
+(benchmarks/foam_defaults.py measures it: at R = 5 cm the dam break's foam changed by 69% from
+grid 32 to 64, at 7.5 cm by 10%, with the ramp ``foam.curvature`` lowered from [3, 20] to [1, 10]
+1/m to match the larger ring)."""
+MAX_RING_NODES = wp.constant(32.0)
+"""Largest ring radius (nodes): near the camera R spans many nodes; the cost is RING_SAMPLES
+reads whatever the radius, and 32 nodes keep R = 7.5 cm on 400x300 maps of the shipped scenes."""
 RING_SAMPLES = wp.constant(16)
 
 
@@ -176,6 +189,38 @@ def cell_case(candidate: wp.array2d[float], j: int, i: int):
     if candidate[j + 1, i] > 0.0:
         case = case | 8
     return case
+
+
+@wp.func
+def inside_fraction(case: int):
+    """Fraction of a cell that marching squares fills in case ``case`` (``cell_case``): 0, 1/8, 1/2,
+    3/4, 7/8 or 1 for 0, 1, 2 adjacent, 2 diagonal (the connected saddle), 3 or 4 inside corners."""
+    n = (case & 1) + ((case >> 1) & 1) + ((case >> 2) & 1) + ((case >> 3) & 1)
+    f = float(0.0)
+    if n == 1:
+        f = 0.125
+    elif n == 2:
+        f = 0.5
+        if case == 5 or case == 10:
+            f = 0.75
+    elif n == 3:
+        f = 0.875
+    elif n == 4:
+        f = 1.0
+    return f
+
+
+@wp.func
+def cell_weight(candidate: wp.array2d[float], j: int, i: int):
+    """Emission weight of the triangles of cell (j, i) (module docstring): the mean C* of its four
+    corners over ``inside_fraction``, so that the cell's triangles, area times weight, sum to the
+    cell's area times its mean corner C*; 0 for a cell without triangles. At most 2 (one corner of
+    C* = 1)."""
+    f = inside_fraction(cell_case(candidate, j, i))
+    if f == 0.0:
+        return 0.0
+    mean = 0.25 * (candidate[j, i] + candidate[j, i + 1] + candidate[j + 1, i + 1] + candidate[j + 1, i])
+    return mean / f
 
 
 @wp.func

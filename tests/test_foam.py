@@ -4,6 +4,7 @@ and invariants (the triangles: test_foam_triangles.py; the dynamics: test_foam_a
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import warp as wp
 
 from foam_warp.foam.system import FoamSystem
@@ -148,27 +149,47 @@ def test_no_emission_on_the_waters_contact_with_a_wall_or_a_solid(device):
     assert np.all(e[:6] > 0) and np.all(e[6:18] == 0.0) and np.all(n[6:18] == 0)
 
 
-def test_expected_total_does_not_change_with_screen_resolution(device):
-    """A candidate disc of world radius 0.2 m on the plane z = 0.5 facing the camera: the
-    expected count summed over the triangles is rate * pi r^2 * dt at 40x30 and 160x120 maps."""
+@pytest.mark.parametrize("pattern", ["disc", "spots"])
+def test_expected_total_does_not_change_with_screen_resolution(device, pattern):
+    """C* on the plane z = 0.5 facing the camera, at 40x30 and 160x120 maps (5.5 and 1.4 cm a
+    node): the expected count summed over the triangles is rate * (integral of C* over the plane
+    as the camera sees it) * dt. ``disc``: a disc of radius 0.2 m whose C* falls from 1 to 0 over
+    its last 5 cm (the smooth ramps of Eq 12); ``spots``: bumps of C* (0.8 at the centre, 0 from
+    0.8 coarse nodes out), each a lone candidate node on the coarse map (all within the grid, which ends the
+    emission at its walls), as the spotty C* of a
+    splash is (weighting each triangle by C* at its centroid counted them at 35%)."""
+    coarse = unproject_nodes(make_camera(nx=40, ny=30), 2.0)[..., :2]
+    centres = coarse[4:27:4, 4:37:4].reshape(-1, 2)  # nodes 4 apart, inside the grid's [0, 1]^3
+    centres = centres[np.all((centres > 0.1) & (centres < 0.9), axis=1)]
+    radius = 0.8 * np.hypot(*(coarse[0, 1] - coarse[0, 0]))
+
+    def weight(x):  # C* at world points x (..., 2) of the plane
+        if pattern == "disc":
+            return 1.0 - smoothstep(np.hypot(x[..., 0] - 0.5, x[..., 1] - 0.5), 0.15, 0.2)
+        d2 = ((x[..., None, :] - centres) ** 2).sum(-1) / radius**2
+        return (0.8 * np.maximum(1.0 - d2, 0.0)).sum(-1)
+
+    # the integral of C* over the plane as the camera at (0.5, 0.5, 2.5) sees it (apparent area:
+    # times the cosine between the plane's normal and the view ray), by a 1 mm quadrature
+    g = np.stack(np.meshgrid(np.arange(-0.2, 1.2, 1e-3), np.arange(-0.1, 1.1, 1e-3)), -1) + 5e-4
+    cosine = 2.0 / np.sqrt(((g - 0.5) ** 2).sum(-1) + 4.0)
+    ideal_area = (weight(g) * cosine).sum() * 1e-6
     totals = []
     for nx, ny in ((40, 30), (160, 120)):
         cam = make_camera(nx=nx, ny=ny)
         maps = MapState.allocate(nx, ny, device)
         maps.mask.fill_(1.0)
         maps.depth_f.fill_(float(cam.depth_scale * 2.0 + cam.depth_offset))
-        x = unproject_nodes(cam, 2.0)
-        disc = np.hypot(x[..., 0] - 0.5, x[..., 1] - 0.5) <= 0.2
-        maps.candidate.assign(wp.array(disc.astype(np.float32), device=device))
+        c = weight(unproject_nodes(cam, 2.0)[..., :2])
+        maps.candidate.assign(wp.array(c.astype(np.float32), device=device))
         system = FoamSystem(foam_config(), GRID, cam, seed=1, device=device)
         system.triangulate(maps.candidate)
         system.lift(maps.depth_f, maps.mask)
         fields = uniform_fields(GRID, device, u=(3.0, 0.0, 0.0))
         e, _ = count(system, fields, maps.candidate, 1.0e5, 0.04, 0, device)
         totals.append(e.sum())
-    ideal = 1.0e5 * np.pi * 0.2**2 * 0.04
-    np.testing.assert_allclose(totals, ideal, rtol=0.08)
-    assert abs(totals[0] - totals[1]) <= 0.08 * ideal
+    ideal = 1.0e5 * ideal_area * 0.04
+    np.testing.assert_allclose(totals, ideal, rtol=0.04)
 
 
 def unproject_nodes(cam, w):
