@@ -221,3 +221,113 @@ def curvature_flow(depth_view, mask, curvature, inv_fx: float, inv_fy: float, ra
     wp.launch(curvature_flow_kernel, dim=mask.shape,
               inputs=[depth_view, mask, curvature, float(inv_fx), float(inv_fy), float(rate)],
               outputs=[depth_next], device=mask.device)
+
+
+# --- Curvature at a crest's scale (the emission's criterion, kernels/marching_squares.py) -------
+
+CREST_SCALE = 0.1
+"""R (m): the radius over which ``crest_curvature`` fits the surface, the scale of a crest. It is
+coarser than the particles' bumps (which a fine map resolves and a coarse one does not) and than
+the blobs a 32-cell grid's surface breaks into, so the criterion changes neither with the screen
+nor with the grid resolution (benchmarks/foam_defaults.py measures it: with the ramp
+``foam.curvature`` = [0, 0.5] 1/m the dam break's foam emitted in 0.6 s changes by 24% from grid
+32 to 64 at R = 10 cm, 20% at 7.5 cm, but from straight above by 23% at 10 cm and 28% at 7.5 cm,
+39% at 5 cm; screens 200x150 / 400x300 by 1.4% at 10 cm, 13% at 5 cm)."""
+MAX_RING_NODES = wp.constant(48.0)
+"""Largest ring radius (nodes): near the camera R spans many nodes; the cost is 2 RING_SAMPLES
+reads whatever the radius, and 48 nodes keep R = 10 cm on a 400x300 map with a 45 degree field
+of view wherever the surface is over 1 m from the camera (every shipped scene's water)."""
+RING_SAMPLES = wp.constant(16)
+MIN_PIVOT = wp.constant(1.0e-4)
+
+vec6 = wp.types.vector(length=6, dtype=float)
+mat66 = wp.types.matrix(shape=(6, 6), dtype=float)
+
+
+@wp.func
+def solve6(a: mat66, b: vec6):
+    """x with a x = b for a symmetric positive definite ``a`` (Cholesky), and whether every pivot
+    exceeded MIN_PIVOT times the largest diagonal entry (False: the samples do not span a quadric)."""
+    scale = float(0.0)
+    for r in range(6):
+        scale = wp.max(scale, a[r, r])
+    l = mat66()
+    ok = scale > 0.0
+    for c in range(6):
+        d = a[c, c]
+        for k in range(c):
+            d -= l[c, k] * l[c, k]
+        if d <= MIN_PIVOT * scale:
+            ok = False
+            d = scale
+        l[c, c] = wp.sqrt(d)
+        for r in range(c + 1, 6):
+            s = a[r, c]
+            for k in range(c):
+                s -= l[r, k] * l[c, k]
+            l[r, c] = s / l[c, c]
+    y = vec6()
+    for r in range(6):
+        s = b[r]
+        for k in range(r):
+            s -= l[r, k] * y[k]
+        y[r] = s / l[r, r]
+    x = vec6()
+    for rr in range(6):
+        r = 5 - rr
+        s = y[r]
+        for k in range(r + 1, 6):
+            s -= l[k, r] * x[k]
+        x[r] = s / l[r, r]
+    return x, ok
+
+
+@wp.func
+def crest_curvature(
+    depth_f: wp.array2d[float], mask: wp.array2d[float], j: int, i: int,
+    depth_scale: float, depth_offset: float, inv_fx: float, inv_fy: float, scale: float,
+):
+    """Mean curvature (1/m, > 0 convex towards the camera) of the surface Z* over the radius
+    ``scale`` around node (j, i), exact for any surface that is a quadric height field w(x, y)
+    over the image plane. The covered, continuous nodes nearest to two rings of R and R/2 around
+    the node and the node itself are lifted to view space (``node_point``: exact perspective), a
+    quadric w = c0 + p x + q y + (a x^2 + 2 b x y + c y^2) / 2 is fitted to them by least squares
+    and H = ((1 + q^2) a - 2 p q b + (1 + p^2) c) / (2 (1 + p^2 + q^2)^(3/2)). A tilted plane reads
+    0, a sphere of radius rho 1/rho wherever it is seen. 0 where fewer than half of either ring is
+    covered and within 2 R of the node's depth, or the samples do not span a quadric."""
+    nx = mask.shape[1]
+    ny = mask.shape[0]
+    w0 = (depth_f[j, i] - depth_offset) / depth_scale
+    footprint = 2.0 * wp.max(w0, 1.0e-6) * inv_fx / float(nx)
+    r = wp.clamp(scale / footprint, 2.0, float(MAX_RING_NODES))
+    radius = r * footprint
+    p0 = node_point(w0, i, j, nx, ny, inv_fx, inv_fy)
+    a = mat66()
+    b = vec6()
+    a[0, 0] = 1.0  # the node itself: basis (1, 0, 0, 0, 0, 0), height 0
+    counts = wp.vec2(0.0, 0.0)
+    for ring in range(2):
+        rr = r * (1.0 - 0.5 * float(ring))
+        for k in range(RING_SAMPLES):
+            theta = 2.0 * wp.pi * float(k) / float(RING_SAMPLES)
+            ii = i + int(wp.round(rr * wp.cos(theta)))
+            jj = j + int(wp.round(rr * wp.sin(theta)))
+            if jj >= 0 and jj < ny and ii >= 0 and ii < nx:
+                if mask[jj, ii] > 0.5:
+                    w = (depth_f[jj, ii] - depth_offset) / depth_scale
+                    if wp.abs(w - w0) <= 2.0 * radius:
+                        d = (node_point(w, ii, jj, nx, ny, inv_fx, inv_fy) - p0) / radius
+                        phi = vec6(1.0, d[0], d[1], 0.5 * d[0] * d[0], d[0] * d[1], 0.5 * d[1] * d[1])
+                        a += wp.outer(phi, phi)
+                        b += phi * d[2]
+                        counts[ring] = counts[ring] + 1.0
+    half = 0.5 * float(RING_SAMPLES)
+    if counts[0] < half or counts[1] < half:
+        return 0.0
+    fit, ok = solve6(a, b)
+    if not ok:
+        return 0.0
+    p = fit[1]
+    q = fit[2]
+    g = 1.0 + p * p + q * q
+    return ((1.0 + q * q) * fit[3] - 2.0 * p * q * fit[4] + (1.0 + p * p) * fit[5]) / (2.0 * radius * g * wp.sqrt(g))

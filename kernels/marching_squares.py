@@ -17,10 +17,12 @@ lo = hi = gamma / dt_D and lo = hi = beta. **Departure:** the paper thresholds F
 der Laan's curvature, one node apart); that F* sees the spheres of single particles on a map
 whose nodes are finer than the particles and not on a coarser one, so the foam changed threefold
 between 200x150 and 400x300 maps. ``k`` is the same mean curvature (1/m) of the same denoised
-depth Z*, measured over a fixed world length R = 7.5 cm instead of one node: for
-w = w0 + s^2 / (2 rho) the mean view depth over a ring of radius R exceeds that over the ring of
-radius R/2 by (<s^2>_R - <s^2>_R/2) / (2 rho), so k = 2 (<w>_R - <w>_R/2) / (<s^2>_R - <s^2>_R/2)
-(a sphere of radius rho facing the camera gives k = 1/rho, like F*). F* is still computed and written to the maps.
+depth Z*, measured over a fixed world radius R = 10 cm (``kernels/curvature.py``,
+``crest_curvature``): a quadric height field fitted by least squares to the nodes of two rings
+(R, R/2) lifted to view space with the exact perspective, its mean curvature with the slope terms
+of the height-field formula (as van der Laan's F*). A tilted plane reads 0 and a sphere 1/rho
+wherever it is seen (the ring-mean Laplacian used before read a flat, tilted still surface as
+curved: median 1.2 1/m, tenth of its nodes over 13 1/m). F* is still computed and written to the maps.
 
 Marching squares fills the region {C* > 0} with triangles; emission (kernels/foam_emit.py) weights
 the triangles of cell (j, i) by ``cell_weight``: the mean C* of the cell's four corners over the
@@ -50,17 +52,7 @@ order within a cell) and the triangle count stays on the device.
 """
 import warp as wp
 
-CURVATURE_SCALE = 0.075
-"""R (m, world) of ``crest_curvature``: the scale of a crest, coarser than the particles' bumps
-(which a fine map resolves and a coarse one does not) and than the blobs a 32-cell grid's surface
-breaks into, so the criterion changes neither with the screen nor with the grid resolution
-(benchmarks/foam_defaults.py measures it: at R = 5 cm the dam break's foam changed by 69% from
-grid 32 to 64, at 7.5 cm by 10%, with the ramp ``foam.curvature`` lowered from [3, 20] to [1, 10]
-1/m to match the larger ring)."""
-MAX_RING_NODES = wp.constant(32.0)
-"""Largest ring radius (nodes): near the camera R spans many nodes; the cost is RING_SAMPLES
-reads whatever the radius, and 32 nodes keep R = 7.5 cm on 400x300 maps of the shipped scenes."""
-RING_SAMPLES = wp.constant(16)
+from .curvature import CREST_SCALE, crest_curvature
 
 
 @wp.func
@@ -74,59 +66,6 @@ def smooth_ramp(x: float, lo: float, hi: float):
     return s * s * (3.0 - 2.0 * s)
 
 
-@wp.func
-def ring_mean(depth_f: wp.array2d[float], mask: wp.array2d[float], j: int, i: int, r: float, z0: float, jump: float):
-    """Sums over the RING_SAMPLES nodes nearest to the ring of ``r`` nodes around node (j, i) that are
-    covered and within ``jump`` (clip units) of ``z0``: (clip depth z', count, squared distance in
-    nodes)."""
-    ny = depth_f.shape[0]
-    nx = depth_f.shape[1]
-    total = float(0.0)
-    count = float(0.0)
-    dist2 = float(0.0)
-    for k in range(RING_SAMPLES):
-        theta = 2.0 * wp.pi * float(k) / float(RING_SAMPLES)
-        di = int(wp.round(r * wp.cos(theta)))
-        dj = int(wp.round(r * wp.sin(theta)))
-        ii = i + di
-        jj = j + dj
-        if jj >= 0 and jj < ny and ii >= 0 and ii < nx:
-            if mask[jj, ii] > 0.5 and wp.abs(depth_f[jj, ii] - z0) <= jump:
-                total += depth_f[jj, ii]
-                count += 1.0
-                dist2 += float(di * di + dj * dj)
-    return wp.vec3(total, count, dist2)
-
-
-@wp.func
-def crest_curvature(
-    mask: wp.array2d[float], depth_f: wp.array2d[float], j: int, i: int,
-    depth_scale: float, depth_offset: float, node_footprint: float, scale: float,
-):
-    """Mean curvature (1/m) of Z* at the world scale ``scale`` around node (j, i): for a surface
-    w = w0 + s^2 / (2 rho) seen along the view axis, the mean view depth over a ring of nodes
-    exceeds that over an inner ring by (mean s^2 outer - mean s^2 inner) / (2 rho), so
-    H = 2 (mean w outer - mean w inner) / (mean s^2 outer - mean s^2 inner), exact for the
-    paraboloid whatever nodes the rings hit (rings of R and R/2, s = node distance times the
-    node's footprint); 0 where fewer than half of either ring is covered and continuous (within
-    2 R of the node's depth)."""
-    z0 = depth_f[j, i]
-    w0 = (z0 - depth_offset) / depth_scale
-    r = wp.min(scale / (node_footprint * wp.max(w0, 1.0e-6)), float(MAX_RING_NODES))
-    r = wp.max(r, 2.0)
-    radius = r * node_footprint * w0
-    jump = 2.0 * radius * depth_scale
-    outer = ring_mean(depth_f, mask, j, i, r, z0, jump)
-    inner = ring_mean(depth_f, mask, j, i, 0.5 * r, z0, jump)
-    half = 0.5 * float(RING_SAMPLES)
-    if outer[1] < half or inner[1] < half:
-        return 0.0
-    dw = (outer[0] / outer[1] - inner[0] / inner[1]) / depth_scale
-    footprint = node_footprint * w0
-    ds2 = (outer[2] / outer[1] - inner[2] / inner[1]) * footprint * footprint
-    return 2.0 * dw / ds2
-
-
 @wp.kernel
 def candidates_kernel(
     mask: wp.array2d[float],
@@ -134,7 +73,8 @@ def candidates_kernel(
     depth_f: wp.array2d[float],
     depth_scale: float,
     depth_offset: float,
-    node_footprint: float,
+    inv_fx: float,
+    inv_fy: float,
     scale: float,
     inv_dt: float,
     accel_lo: float,
@@ -148,28 +88,27 @@ def candidates_kernel(
     if mask[j, i] > 0.5:
         ramp_a = smooth_ramp(accel_f[j, i] * inv_dt, accel_lo, accel_hi)
         if ramp_a > 0.0:
-            k = crest_curvature(mask, depth_f, j, i, depth_scale, depth_offset, node_footprint, scale)
+            k = crest_curvature(depth_f, mask, j, i, depth_scale, depth_offset, inv_fx, inv_fy, scale)
             c = ramp_a * smooth_ramp(k, curv_lo, curv_hi)
     candidate[j, i] = c
 
 
 def compute_candidates(mask, accel_f, depth_f, camera, accel_dt: float, acceleration, curvature_ramp,
-                       candidate, scale: float = CURVATURE_SCALE) -> None:
+                       candidate, scale: float = CREST_SCALE) -> None:
     """C* of Eq 12 (module docstring) into ``candidate`` (Ny, Nx), a weight in [0, 1].
 
-    ``depth_f``: Z* (clip z'), with ``camera`` (depth_scale, depth_offset, nodes, projection) giving
-    each node's world footprint; ``accel_dt``: the step length (s) that D* was measured over;
+    ``depth_f``: Z* (clip z'), with ``camera`` (depth_scale, depth_offset, projection) taking it to
+    view space; ``accel_dt``: the step length (s) that D* was measured over;
     ``acceleration``: (lo, hi) m/s^2; ``curvature_ramp``: (lo, hi) 1/m; ``scale``: R (m) of
     ``crest_curvature``."""
     if candidate.size == 0:
         return
-    nx = int(camera.nodes[0])
-    node_footprint = 2.0 / (nx * float(camera.projection[0, 0]))
     wp.launch(
         candidates_kernel,
         dim=candidate.shape,
         inputs=[mask, accel_f, depth_f, float(camera.depth_scale), float(camera.depth_offset),
-                node_footprint, float(scale), 1.0 / float(accel_dt), float(acceleration[0]), float(acceleration[1]),
+                1.0 / float(camera.projection[0, 0]), 1.0 / float(camera.projection[1, 1]), float(scale),
+                1.0 / float(accel_dt), float(acceleration[0]), float(acceleration[1]),
                 float(curvature_ramp[0]), float(curvature_ramp[1])],
         outputs=[candidate],
         device=candidate.device,

@@ -10,6 +10,7 @@ from foam_warp.foam.state import TriangleState
 from foam_warp.kernels import foam_emit, marching_squares
 from foam_warp.screen.camera import Camera
 from foam_warp.screen.maps import MapState
+from raycast import sphere_depth_map
 
 H_SPACING = 2.0
 # Area (in cells) that marching squares with midpoint vertices fills, per number of inside
@@ -73,40 +74,36 @@ def smoothstep(x, lo, hi):
     return t * t * (3.0 - 2.0 * t)
 
 
-def paraboloid_maps(cam, device, rho, accel):
-    """Z* of the view-space surface w = 2 + s^2 / (2 rho) (s: lateral distance from the view axis,
-    m), D* = ``accel`` (Ny, Nx) and M = 1, as clip depths on ``cam``'s node lattice."""
+def sphere_maps(cam, device, centre, rho, accel):
+    """Z* of the ray-cast sphere of radius ``rho`` (M = 1 where it is seen), D* = ``accel`` (Ny, Nx)."""
     nx, ny = cam.nodes
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny))
-    fx, fy = cam.projection[0, 0], cam.projection[1, 1]
-    X, Y = (2.0 * i / nx - 1.0) / fx, (2.0 * j / ny - 1.0) / fy  # lateral offset per metre of depth
-    w = 2.0 + ((2.0 * X) ** 2 + (2.0 * Y) ** 2) / (2.0 * rho)  # s ~ 2 X near the axis
+    zp, hit, _ = sphere_depth_map(cam, centre, rho)
     maps = MapState.allocate(nx, ny, device)
-    maps.mask.fill_(1.0)
-    maps.depth_f.assign(wp.array((cam.depth_scale * w + cam.depth_offset).astype(np.float32), device=device))
+    maps.mask.assign(wp.array(hit.astype(np.float32), device=device))
+    maps.depth_f.assign(wp.array(np.where(hit, zp, 0.0).astype(np.float32), device=device))
     maps.accel_f.assign(wp.array(accel.astype(np.float32), device=device))
-    return maps
+    return maps, hit
 
 
 def test_candidates_are_physical_ramps(device):
-    """C* = M ramp(D*/dt) ramp(k): the acceleration ramp exact, the curvature of a paraboloid of
+    """C* = M ramp(D*/dt) ramp(k): the acceleration ramp exact, the curvature of a sphere of
     radius rho read as 1/rho at two screen resolutions, uncovered nodes never candidates."""
-    dt, rho = 0.02, 0.25
+    dt, rho = 0.02, 0.5
     for nx, ny in ((60, 45), (120, 90)):
         cam = make_camera(nx=nx, ny=ny)
         i = np.arange(nx)[None, :].repeat(ny, 0)
         accel = (i / (nx - 1)) * 20.0 * dt  # 0 .. 20 m/s^2 across the map
-        maps = paraboloid_maps(cam, device, rho, accel)
-        mask = np.ones((ny, nx), np.float32)
+        maps, hit = sphere_maps(cam, device, (0.5, 0.5, 0.5), rho, accel)
+        mask = hit.astype(np.float32)
         mask[:4] = 0.0
         maps.mask.assign(wp.array(mask, device=device))
         marching_squares.compute_candidates(maps.mask, maps.accel_f, maps.depth_f, cam, dt, (2.0, 15.0),
                                             (0.0, 8.0), maps.candidate)
         c = maps.candidate.numpy()
         ramp_a = smoothstep(accel / dt, 2.0, 15.0)
-        assert np.all(c[:4] == 0.0) and np.all(c[:, accel[0] / dt <= 2.0] == 0.0)
+        assert np.all(c[mask == 0.0] == 0.0) and np.all(c[:, accel[0] / dt <= 2.0] == 0.0)
         centre = (ny // 2, slice(nx // 2 - 3, nx // 2 + 3))
-        np.testing.assert_allclose(c[centre] / ramp_a[centre], smoothstep(1.0 / rho, 0.0, 8.0), atol=0.04)
+        np.testing.assert_allclose(c[centre] / ramp_a[centre], smoothstep(1.0 / rho, 0.0, 8.0), atol=0.02)
         assert np.all((c >= 0.0) & (c <= 1.0))
 
 

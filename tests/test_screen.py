@@ -8,6 +8,7 @@ import warp as wp
 from foam_warp.kernels import unproject as unproject_kernels
 from foam_warp.screen.camera import Camera
 from foam_warp.screen.maps import ScreenMaps
+from raycast import sphere_depth_map
 
 
 def camera_config(position=(0.3, 0.4, 3.0), look_at=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), fov_deg=40.0,
@@ -363,28 +364,6 @@ def test_filter_none_copies(device):
     np.testing.assert_array_equal(maps.maps.depth_f.numpy(), depth)
     with pytest.raises(ValueError):
         maps.filter("network")
-
-
-def sphere_depth_map(cam, centre, radius, back=False):
-    """Ray-cast float64 depth map z' (Ny, Nx) of a sphere; the back (concave inner) side with ``back``."""
-    nx, ny = cam.nodes
-    gi, gj = np.meshgrid(np.arange(nx), np.arange(ny))
-    xp, yp = (gi * cam.spacing).ravel(), (gj * cam.spacing).ravel()
-    w1 = cam.depth_scale * 1.0 + cam.depth_offset
-    p1 = cam.unproject_points(xp, yp, np.full(xp.shape, w1))  # the points at view depth 1 m
-    eye = cam.position
-    d = p1 - eye  # ray direction scaled so that view depth = t
-    oc = eye - np.asarray(centre)
-    a = np.sum(d * d, axis=1)
-    b = 2 * np.sum(d * oc, axis=1)
-    c = np.sum(oc * oc) - radius**2
-    disc = b * b - 4 * a * c
-    hit = disc > 0
-    sq = np.sqrt(np.where(hit, disc, 0.0))
-    t = (-b + sq) / (2 * a) if back else (-b - sq) / (2 * a)
-    zp = np.where(hit, cam.depth_scale * t + cam.depth_offset, np.inf).reshape(ny, nx)
-    points = (eye + t[:, None] * d).reshape(ny, nx, 3)
-    return zp, hit.reshape(ny, nx), points
 
 
 @pytest.mark.parametrize("place", ["centre", "corner", "back"])

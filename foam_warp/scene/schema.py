@@ -170,7 +170,7 @@ class FoamConfig(StrictModel):
     every_step: bool = Field(False, description="build maps and emit foam every step instead of every frame")
     rate: float = Field(1.0e6, ge=0, description="foam particles per m^2 of candidate surface per second at full weight")
     acceleration: _Ramp = Field((1.0, 10.0), description="[lower, upper] ramp of the acceleration D*/dt (m/s^2, Eq 12)")
-    curvature: _Ramp = Field((1.0, 10.0), description="[lower, upper] ramp of the mean curvature of Z* over 7.5 cm (1/m, Eq 12)")
+    curvature: _Ramp = Field((0.0, 0.5), description="[lower, upper] ramp of the mean curvature of Z* over 10 cm (1/m, Eq 12)")
     weber: _Ramp = Field((12.0, 150.0), description="[lower, upper] ramp of the Weber number rho |u|^2 (1 cm) / sigma")
     max_particles: int = Field(2_000_000, ge=0, description="foam capacity; emission beyond it is dropped and counted")
     lifetime: Annotated[tuple[Positive, Positive], _fixed_list(2, "numbers")] = Field(
