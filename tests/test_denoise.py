@@ -232,6 +232,17 @@ class _Maps:
         self.depth_f = wp.zeros(D.shape, dtype=float, device=device)
 
 
+def assert_matches_eager(den, model, maps, D, Z, M):
+    """The maps ``den`` wrote into ``maps`` are ``model``'s eager output on D, Z, M where covered
+    (to float32 rounding, or the half-precision tolerance)."""
+    with torch.no_grad():
+        ref_D, ref_Z = denoise_arrays(model, D, Z, M)
+    c = M.numpy() > 0
+    tol = 1e-5 if den.precision == "fp32" else 3e-2
+    np.testing.assert_allclose(maps.accel_f.numpy()[c], ref_D.numpy()[c], rtol=tol, atol=tol)
+    np.testing.assert_allclose(maps.depth_f.numpy()[c], ref_Z.numpy()[c], rtol=tol, atol=tol)
+
+
 def test_map_denoiser_identity_and_zero_copy(device):
     D, Z, M = _maps(37, 53)
     maps = _Maps(D, Z, M, device)
@@ -254,12 +265,7 @@ def test_map_denoiser_matches_denoise_arrays(device, tmp_path):
     den = MapDenoiser(str(path), device)
     for _ in range(2):  # on CUDA: capture, then replay
         den(maps)
-    with torch.no_grad():
-        ref_D, ref_Z = denoise_arrays(model, D, Z, M)
-    c = M.numpy() > 0
-    tol = 1e-5 if den.precision == "fp32" else 3e-2
-    np.testing.assert_allclose(maps.accel_f.numpy()[c], ref_D.numpy()[c], rtol=tol, atol=tol)
-    np.testing.assert_allclose(maps.depth_f.numpy()[c], ref_Z.numpy()[c], rtol=tol, atol=tol)
+    assert_matches_eager(den, model, maps, D, Z, M)
     maps.accel.assign(0.5 * D.numpy())  # new data in the same arrays is picked up (graph replay too)
     den(maps)
     with torch.no_grad():

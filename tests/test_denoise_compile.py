@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from foam_warp.denoise.infer import MapDenoiser, denoise_arrays
-from test_denoise import _Maps, _maps, _perturbed, _tiny_unet
+from test_denoise import _Maps, _maps, _perturbed, _tiny_unet, assert_matches_eager
 from test_denoise_half import _tiny_half
 
 torch.set_num_threads(1)
@@ -21,12 +21,7 @@ def test_compiled_network_gives_the_eager_maps(device, net):
     for _ in range(2):  # on CUDA: compile and capture, then replay
         den(maps)
     assert den.compiled
-    with torch.no_grad():
-        ref_D, ref_Z = denoise_arrays(model, D, Z, M)
-    c = M.numpy() > 0
-    tol = 1e-5 if den.precision == "fp32" else 3e-2
-    np.testing.assert_allclose(maps.accel_f.numpy()[c], ref_D.numpy()[c], rtol=tol, atol=tol)
-    np.testing.assert_allclose(maps.depth_f.numpy()[c], ref_Z.numpy()[c], rtol=tol, atol=tol)
+    assert_matches_eager(den, model, maps, D, Z, M)
 
 
 class _FailsToCompile(torch.nn.Module):
