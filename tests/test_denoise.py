@@ -268,9 +268,7 @@ def test_map_denoiser_matches_denoise_arrays(device, tmp_path):
     assert_matches_eager(den, model, maps, D, Z, M)
     maps.accel.assign(0.5 * D.numpy())  # new data in the same arrays is picked up (graph replay too)
     den(maps)
-    with torch.no_grad():
-        ref_D = denoise_arrays(model, 0.5 * D, Z, M)[0]
-    np.testing.assert_allclose(maps.accel_f.numpy()[c], ref_D.numpy()[c], rtol=tol, atol=tol)
+    assert_matches_eager(den, model, maps, 0.5 * D, Z, M)
 
 
 def test_map_denoiser_rejects_bad_checkpoint(tmp_path, device):
