@@ -306,9 +306,11 @@ def crest_curvature(
     b = vec6()
     a[0, 0] = 1.0  # the node itself: basis (1, 0, 0, 0, 0, 0), height 0
     counts = wp.vec2(0.0, 0.0)
+    samples = int(RING_SAMPLES)  # a variable bound keeps the loop a loop: unrolled, its 32 copies
+    # took marching_squares 13 s to compile for the CPU and 19 s for CUDA (now 2.3 s and 1.3 s)
     for ring in range(2):
         rr = r * (1.0 - 0.5 * float(ring))
-        for k in range(RING_SAMPLES):
+        for k in range(samples):
             theta = 2.0 * wp.pi * float(k) / float(RING_SAMPLES)
             ii = i + int(wp.round(rr * wp.cos(theta)))
             jj = j + int(wp.round(rr * wp.sin(theta)))
