@@ -8,6 +8,8 @@ import warp as wp
 
 from .common import sample_velocity
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def advect_rk2_kernel(

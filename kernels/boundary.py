@@ -18,6 +18,8 @@ import warp as wp
 from . import common
 from .motion import MotionParams, motion_pose, motion_velocity
 
+wp.set_module_options({"enable_backward": False})
+
 SHAPE_BOX = wp.constant(0)
 SHAPE_SPHERE = wp.constant(1)
 SHAPE_CYLINDER = wp.constant(2)

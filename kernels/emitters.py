@@ -21,6 +21,8 @@ import warp as wp
 from . import common
 from .motion import MotionParams, motion_pose
 
+wp.set_module_options({"enable_backward": False})
+
 EMITTER_BOX = wp.constant(0)
 EMITTER_SPHERE = wp.constant(1)
 EMITTER_NOZZLE = wp.constant(2)

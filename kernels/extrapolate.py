@@ -10,6 +10,8 @@ import warp as wp
 
 from .common import FLUID
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def _is_fluid(cell_type: wp.array3d[wp.int32], c: wp.vec3i):

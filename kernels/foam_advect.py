@@ -26,6 +26,8 @@ import warp as wp
 
 from .common import AIR, FLUID, cell_of, sample_velocity
 
+wp.set_module_options({"enable_backward": False})
+
 SPRAY = wp.constant(0)
 SURFACE = wp.constant(1)
 BUBBLE = wp.constant(2)

@@ -57,6 +57,8 @@ from .foam_advect import classify
 from .marching_squares import cell_weight, smooth_ramp
 from .unproject import unproject
 
+wp.set_module_options({"enable_backward": False})
+
 WATER_DENSITY = 1000.0
 SURFACE_TENSION = 0.0728
 WEBER_LENGTH = 0.01

@@ -8,6 +8,8 @@ accelerations (m/s^2) and each face component gets ``dt * F`` at its own face po
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def vortex_acceleration(x: wp.vec3, center: wp.vec3, axis: wp.vec3, strength: float, softening: float):

@@ -7,6 +7,8 @@ relative residuals and ``P`` convergence flags.
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 HEADER = 6
 
 

@@ -15,6 +15,8 @@ import warp as wp
 
 from .p2g import U_OFFSET, V_OFFSET, W_OFFSET, staggered_stencil
 
+wp.set_module_options({"enable_backward": False})
+
 TRANSFER_FLIP = wp.constant(0)
 TRANSFER_PIC = wp.constant(1)
 TRANSFER_APIC = wp.constant(2)

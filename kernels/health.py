@@ -9,6 +9,8 @@ per-particle vec3 quantity of the same set (the water's accelerations, which the
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def _finite3(a: wp.vec3) -> bool:

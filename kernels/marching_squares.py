@@ -54,6 +54,8 @@ import warp as wp
 
 from .curvature import CREST_SCALE, crest_curvature
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def smooth_ramp(x: float, lo: float, hi: float):

@@ -19,7 +19,7 @@ from .reduce import cooperative
 # Cells the block holds in shared memory (x and rhs, 4 B each: 64 KiB in all), threads per block.
 BLOCK_CELLS = 8192
 BLOCK_DIM = 512
-wp.set_module_options({"block_dim": BLOCK_DIM, "max_unroll": 1})
+wp.set_module_options({"block_dim": BLOCK_DIM, "max_unroll": 1, "enable_backward": False})
 _BLOCK_CELLS = wp.constant(BLOCK_CELLS)
 
 

@@ -13,6 +13,8 @@ same formulas for the USD transforms (foam_warp/sim/motion.py).
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 MOTION_STATIC = wp.constant(0)
 MOTION_ROTATE = wp.constant(1)
 MOTION_TRANSLATE = wp.constant(2)

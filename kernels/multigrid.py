@@ -39,7 +39,7 @@ from .reduce import reduction_launch
 
 # Unrolling the 4 x 4 x 4 restriction and 6 x 8 prolongation loops costs 150 to 250 registers a
 # thread and with them the occupancy these memory-bound kernels need; so no loop unrolls.
-wp.set_module_options({"max_unroll": 1})
+wp.set_module_options({"max_unroll": 1, "enable_backward": False})
 
 
 @wp.kernel

@@ -25,6 +25,8 @@ import warp as wp
 
 from .common import AIR, FLUID, SOLID, cell_of
 
+wp.set_module_options({"enable_backward": False})
+
 U_OFFSET = wp.constant(wp.vec3(0.0, 0.5, 0.5))
 V_OFFSET = wp.constant(wp.vec3(0.5, 0.0, 0.5))
 W_OFFSET = wp.constant(wp.vec3(0.5, 0.5, 0.0))

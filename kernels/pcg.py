@@ -24,6 +24,8 @@ import warp as wp
 from .multigrid import zeroed_neighbour_sum
 from .reduce import REDUCTION_BLOCKS, reduction_launch, reduction_slots
 
+wp.set_module_options({"enable_backward": False})
+
 RZ = 0
 PQ = 1
 RR = 2

@@ -22,6 +22,8 @@ import warp as wp
 
 from .common import FLUID, SOLID
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def flat_index(i: int, j: int, k: int, ny: int, nz: int):

@@ -14,6 +14,8 @@ Image rows run top to bottom (row 0 is y_p = H), the orientation of a PNG.
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def count_hits_kernel(

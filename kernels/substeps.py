@@ -14,6 +14,8 @@ record; ``finish_substep`` advances ``sim_time`` by ``h`` and counts the loop do
 """
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def plan_substeps_kernel(
