@@ -16,6 +16,8 @@ runs, with every ``foam`` key at its default (FoamConfig):
 - ``emitter_wall``: scenes/rotating_emitter.yaml at 48 cells (adaptive filter), whose jet runs
   down a side wall: at most 5% of the foam of any case in a wall's plane (within 1e-3 dx of it, where
   a clamp to the wall would leave foam; kernels/foam_advect.py reflects it instead).
+- ``<scene>_<n>``: the three held-out scenes of training/heldout/ (tuned by no one) at grid 40,
+  60 and 80 with the adaptive filter: the grid spread of their emission (reported, no target).
 
 Each run covers ``SECONDS`` of simulated time. The JSON holds every case's figures and the
 checks; the markdown table beside it (same name, ``.md``) is what README and the closing note
@@ -97,6 +99,11 @@ CASES = {
     "above_64": (DAM, ABOVE + ["domain.resolution=64"]),
 }
 """name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
+HELDOUT = ("sphere_splash", "column_collision", "plow_box")
+HELDOUT_GRIDS = (40, 60, 80)
+CASES.update({f"{scene}_{n}": (ROOT / "training" / "heldout" / f"{scene}.yaml",
+                               [f"domain.resolution={n}", "denoiser.kind=adaptive"])
+              for scene in HELDOUT for n in HELDOUT_GRIDS})
 
 
 def spread(values) -> float:
@@ -126,6 +133,9 @@ def checks(r: dict) -> list[dict]:
         out.append((f"{name}: spread of foam emitted", s, f"<= {tol:.0%}", s <= tol))
     s = spread([r["above_32"]["emitted"], r["above_64"]["emitted"]])
     out.append(("seen from above, grid 32/64: spread of foam emitted", s, "(reported)", True))
+    for scene in HELDOUT:
+        s = spread([r[f"{scene}_{n}"]["emitted"] for n in HELDOUT_GRIDS])
+        out.append((f"held-out {scene}, grid 40/60/80: spread of foam emitted", s, "(reported)", True))
     worst = max(r, key=lambda k: r[k]["on_wall"])
     out.append((f"foam in a wall's plane, largest share ({worst})", r[worst]["on_wall"], "<= 5%",
                 r[worst]["on_wall"] <= 0.05))
