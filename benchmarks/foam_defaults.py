@@ -21,7 +21,8 @@ runs, with every ``foam`` key at its default (FoamConfig):
 
 Each run covers ``SECONDS`` of simulated time. The JSON holds every case's figures and the
 checks; the markdown table beside it (same name, ``.md``) is what README and the closing note
-quote. A check that fails is reported, not raised: the table is the evidence either way.
+quote, and ``<name>_grids.png`` plots the emitted totals against the grid resolution. A check
+that fails is reported, not raised: the table is the evidence either way.
 """
 from __future__ import annotations
 
@@ -159,6 +160,42 @@ def markdown(results: dict, table: list[dict], device: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+GRID_SERIES = {
+    "dam break, scene camera": {32: "dam_break", 48: "grid_48", 64: "grid_64"},
+    "dam break, from above": {32: "above_32", 64: "above_64"},
+    **{f"held-out {scene}": {n: f"{scene}_{n}" for n in HELDOUT_GRIDS} for scene in HELDOUT},
+}
+"""Plotted series: label -> {grid resolution: case}."""
+
+
+def plot_grids(results: dict, path: Path) -> Path:
+    """Foam emitted against the grid resolution, each series over its finest grid's total, with
+    the 30% bound of the dam break's target dotted; returns ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for label, cases in GRID_SERIES.items():
+        grids = sorted(n for n, c in cases.items() if c in results)
+        if len(grids) < 2:
+            continue
+        total = [results[cases[n]]["emitted"] for n in grids]
+        ax.plot(grids, [t / max(total[-1], 1) for t in total], marker="o",
+                label=f"{label} ({total[-1]:,} at {grids[-1]})")
+    ax.axhline(1.0 / 1.3, linestyle=":", color="grey", label="30% below the finest")
+    ax.set_xlabel("grid resolution (cells along the longest axis)")
+    ax.set_ylabel("foam emitted in 0.6 s / finest grid's")
+    ax.set_title("Foam defaults: emission against grid resolution (benchmarks/foam_defaults.py)", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cpu")
@@ -176,6 +213,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     atomic_write_json(out, {"device": args.device, "seconds": SECONDS, "cases": results, "checks": table})
     atomic_write_text(out.with_suffix(".md"), markdown(results, table, args.device))
+    plot_grids(results, out.with_name(out.stem + "_grids.png"))
     print(markdown(results, table, args.device))
     return 0
 
