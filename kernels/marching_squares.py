@@ -17,7 +17,7 @@ lo = hi = gamma / dt_D and lo = hi = beta. **Departure:** the paper thresholds F
 der Laan's curvature, one node apart); that F* sees the spheres of single particles on a map
 whose nodes are finer than the particles and not on a coarser one, so the foam changed threefold
 between 200x150 and 400x300 maps. ``k`` is the same mean curvature (1/m) of the same denoised
-depth Z*, measured over a fixed world radius R = 10 cm (``kernels/curvature.py``,
+depth Z*, measured over a fixed world radius R = 10 cm (``kernels/crest.py``,
 ``crest_curvature``): a quadric height field fitted by least squares to the nodes of two rings
 (R, R/2) lifted to view space with the exact perspective, its mean curvature with the slope terms
 of the height-field formula (as van der Laan's F*). A tilted plane reads 0 and a sphere 1/rho
@@ -52,7 +52,7 @@ order within a cell) and the triangle count stays on the device.
 """
 import warp as wp
 
-from .curvature import CREST_SCALE, crest_curvature
+from .crest import CREST_SCALE, crest_curvature
 
 wp.set_module_options({"enable_backward": False})
 

@@ -1,4 +1,4 @@
-"""The emission's curvature at a crest's scale (kernels/curvature.py, ``crest_curvature``) against
+"""The emission's curvature at a crest's scale (kernels/crest.py, ``crest_curvature``) against
 exact ray-cast surfaces: a tilted plane reads 0, a sphere 1/rho (-1/rho seen from inside), a
 cylinder 1/(2 rho), the same on two screen resolutions."""
 from types import SimpleNamespace
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from foam_warp.kernels import curvature
+from foam_warp.kernels import crest
 from foam_warp.screen.camera import Camera
 from raycast import cylinder_depth_map, plane_depth_map, sphere_depth_map
 
@@ -19,7 +19,7 @@ def crest_kernel(
 ):
     j, i = wp.tid()
     if mask[j, i] > 0.5:
-        k[j, i] = curvature.crest_curvature(depth_f, mask, j, i, depth_scale, depth_offset, inv_fx, inv_fy, scale)
+        k[j, i] = crest.crest_curvature(depth_f, mask, j, i, depth_scale, depth_offset, inv_fx, inv_fy, scale)
 
 
 def make_camera(nx, ny, eye=(0.0, 0.6, 2.5), target=(0.0, 0.0, 0.0)):
@@ -29,7 +29,7 @@ def make_camera(nx, ny, eye=(0.0, 0.6, 2.5), target=(0.0, 0.0, 0.0)):
     )
 
 
-def crest(device, cam, zp, hit, scale=curvature.CREST_SCALE):
+def crest_map(device, cam, zp, hit, scale=crest.CREST_SCALE):
     """k (Ny, Nx) of the clip-depth map ``zp`` covered where ``hit``."""
     depth = wp.array(np.where(hit, zp, 0.0).astype(np.float32), device=device)
     mask = wp.array(hit.astype(np.float32), device=device)
@@ -62,10 +62,10 @@ def test_tilted_plane_reads_zero(device, tilt):
     normal = np.cos(t) * view + np.sin(t) * np.cross(side, view)  # tilted away from the view by tilt
     zp, hit, _ = plane_depth_map(cam, (0.0, 0.0, 0.0), normal)
     assert hit.mean() > 0.9
-    assert np.max(np.abs(crest(device, cam, zp, hit)[hit])) < 0.03
+    assert np.max(np.abs(crest_map(device, cam, zp, hit)[hit])) < 0.03
     zp, hit, points = sphere_depth_map(cam, -4.0 * normal, 4.0)
     near = hit & (np.linalg.norm(points, axis=-1) < 0.4)
-    k = crest(device, cam, zp, hit)
+    k = crest_map(device, cam, zp, hit)
     assert near.sum() > 500 and np.mean(k[near] != 0.0) > 0.9
     np.testing.assert_allclose(k[near & (k != 0.0)], 0.25, atol=0.03)
 
@@ -77,7 +77,7 @@ def test_sphere_reads_one_over_radius(device, place):
     centre = {"centre": (0.0, 0.0, 0.0), "corner": (0.5, 0.3, 0.0), "back": (0.0, 0.0, -0.2)}[place]
     zp, hit, points = sphere_depth_map(cam, centre, 2.0 * rho if place == "back" else rho, back=place == "back")
     radius = 2.0 * rho if place == "back" else rho
-    k = crest(device, cam, zp, hit)
+    k = crest_map(device, cam, zp, hit)
     region = hit & facing(cam, points, (points - np.asarray(centre)) / radius, 40.0)
     assert region.sum() > 200
     expected = -1.0 / radius if place == "back" else 1.0 / radius
@@ -89,7 +89,7 @@ def test_cylinder_reads_half_its_curvature(device):
     cam = make_camera(200, 150)
     rho = 0.4
     zp, hit, points = cylinder_depth_map(cam, (0.0, 0.0, 0.0), (1.0, 0.2, 0.0), rho)
-    k = crest(device, cam, zp, hit)
+    k = crest_map(device, cam, zp, hit)
     u = np.array([1.0, 0.2, 0.0]) / np.linalg.norm([1.0, 0.2, 0.0])
     radial = points - np.einsum("...i,i->...", points, u)[..., None] * u
     region = hit & facing(cam, points, radial / rho, 35.0)
@@ -103,7 +103,7 @@ def test_same_curvature_on_two_screens(device):
     for nx, ny in ((160, 120), (400, 300)):
         cam = make_camera(nx, ny)
         zp, hit, points = sphere_depth_map(cam, (0.0, 0.0, 0.0), 0.5)
-        k = crest(device, cam, zp, hit)
+        k = crest_map(device, cam, zp, hit)
         region = hit & facing(cam, points, points / 0.5, 30.0)
         medians.append(np.median(k[region]))
     np.testing.assert_allclose(medians[0], medians[1], rtol=0.02)
