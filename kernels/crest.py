@@ -18,7 +18,7 @@ the blobs a 32-cell grid's surface breaks into, so the criterion changes neither
 nor with the grid resolution (benchmarks/foam_defaults.py measures it: with the ramp
 ``foam.curvature`` = [0, 0.5] 1/m the dam break's foam emitted in 0.6 s changes by 24% from grid
 32 to 64 at R = 10 cm, 20% at 7.5 cm, but from straight above by 23% at 10 cm and 28% at 7.5 cm,
-39% at 5 cm; screens 200x150 / 400x300 by 1.4% at 10 cm, 13% at 5 cm)."""
+39% at 5 cm; screens 200x150 / 400x300 by 0.9% at 10 cm, 13% at 5 cm)."""
 MAX_RING_NODES = wp.constant(48.0)
 """Largest ring radius (nodes): near the camera R spans many nodes; the cost is 2 RING_SAMPLES
 reads whatever the radius, and 48 nodes keep R = 10 cm on a 400x300 map with a 45 degree field
