@@ -100,7 +100,8 @@ CASES = {
     "above_64": (DAM, ABOVE + ["domain.resolution=64"]),
 }
 """name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
-HELDOUT = ("sphere_splash", "column_collision", "plow_box")
+HELDOUT = tuple(sorted(p.stem for p in (ROOT / "training" / "heldout").glob("*.yaml")))
+"""The held-out scenes (training/heldout/*.yaml): column_collision, plow_box, sphere_splash."""
 HELDOUT_GRIDS = (40, 60, 80)
 CASES.update({f"{scene}_{n}": (ROOT / "training" / "heldout" / f"{scene}.yaml",
                                [f"domain.resolution={n}", "denoiser.kind=adaptive"])

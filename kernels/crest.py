@@ -9,7 +9,7 @@ The functions compile inside the module that calls them (marching_squares), with
 """
 import warp as wp
 
-from .curvature import node_point
+from .curvature import continuous, node_point
 
 CREST_SCALE = 0.1
 """R (m): the radius over which ``crest_curvature`` fits the surface, the scale of a crest. It is
@@ -83,10 +83,12 @@ def crest_curvature(
     covered and within 2 R of the node's depth, or the samples do not span a quadric."""
     nx = mask.shape[1]
     ny = mask.shape[0]
-    w0 = (depth_f[j, i] - depth_offset) / depth_scale
+    z0 = depth_f[j, i]
+    w0 = (z0 - depth_offset) / depth_scale
     footprint = 2.0 * wp.max(w0, 1.0e-6) * inv_fx / float(nx)
     r = wp.clamp(scale / footprint, 2.0, float(MAX_RING_NODES))
     radius = r * footprint
+    jump = 2.0 * radius * depth_scale  # continuity: within 2 R of the node's depth, in z' units
     p0 = node_point(w0, i, j, nx, ny, inv_fx, inv_fy)
     # Normal equations of the fit from moments: with phi = (1, x, y, x^2/2, xy, y^2/2), a = sum
     # phi phi^T holds the 15 moments sum x^m y^n (m + n <= 4) and b = sum phi w the 6 of w.
@@ -108,7 +110,7 @@ def crest_curvature(
     b = vec6()
     counts = wp.vec2(0.0, 0.0)
     samples = int(RING_SAMPLES)  # a variable bound keeps the loop a loop: unrolled, its 32 copies
-    # took marching_squares 13 s to compile for the CPU and 19 s for CUDA (now 2.3 s and 1.3 s)
+    # took marching_squares 13 s to compile for the CPU and 19 s for CUDA (now 1.4 s and 0.5 s)
     cos_step = wp.cos(2.0 * wp.pi / float(RING_SAMPLES))
     sin_step = wp.sin(2.0 * wp.pi / float(RING_SAMPLES))
     for ring in range(2):
@@ -121,33 +123,31 @@ def crest_curvature(
             turned = ox * cos_step - oy * sin_step
             oy = ox * sin_step + oy * cos_step
             ox = turned
-            if jj >= 0 and jj < ny and ii >= 0 and ii < nx:
-                if mask[jj, ii] > 0.5:
-                    w = (depth_f[jj, ii] - depth_offset) / depth_scale
-                    if wp.abs(w - w0) <= 2.0 * radius:
-                        d = (node_point(w, ii, jj, nx, ny, inv_fx, inv_fy) - p0) / radius
-                        x = d[0]
-                        y = d[1]
-                        xx = x * x
-                        xy = x * y
-                        yy = y * y
-                        m00 += 1.0
-                        m10 += x
-                        m01 += y
-                        m20 += xx
-                        m11 += xy
-                        m02 += yy
-                        m30 += xx * x
-                        m21 += xx * y
-                        m12 += x * yy
-                        m03 += yy * y
-                        m40 += xx * xx
-                        m31 += xx * xy
-                        m22 += xx * yy
-                        m13 += xy * yy
-                        m04 += yy * yy
-                        b += vec6(1.0, x, y, 0.5 * xx, xy, 0.5 * yy) * d[2]
-                        counts[ring] = counts[ring] + 1.0
+            if continuous(depth_f, mask, ii, jj, z0, jump):
+                w = (depth_f[jj, ii] - depth_offset) / depth_scale
+                d = (node_point(w, ii, jj, nx, ny, inv_fx, inv_fy) - p0) / radius
+                x = d[0]
+                y = d[1]
+                xx = x * x
+                xy = x * y
+                yy = y * y
+                m00 += 1.0
+                m10 += x
+                m01 += y
+                m20 += xx
+                m11 += xy
+                m02 += yy
+                m30 += xx * x
+                m21 += xx * y
+                m12 += x * yy
+                m03 += yy * y
+                m40 += xx * xx
+                m31 += xx * xy
+                m22 += xx * yy
+                m13 += xy * yy
+                m04 += yy * yy
+                b += vec6(1.0, x, y, 0.5 * xx, xy, 0.5 * yy) * d[2]
+                counts[ring] = counts[ring] + 1.0
     a = mat66(
         m00, m10, m01, 0.5 * m20, m11, 0.5 * m02,
         m10, m20, m11, 0.5 * m30, m21, 0.5 * m12,

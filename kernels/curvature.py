@@ -49,7 +49,8 @@ def node_point(w: float, i: int, j: int, nx: int, ny: int, inv_fx: float, inv_fy
 
 @wp.func
 def continuous(depth: wp.array2d[float], mask: wp.array2d[float], i: int, j: int, w: float, jump: float):
-    """True where node (i, j) is in the map, covered, and within ``jump`` (m) of depth w."""
+    """True where node (i, j) is in the map, covered, and within ``jump`` of depth w (view depths in
+    m, or clip depths z', which are linear in them, with ``jump`` in the same units)."""
     if i < 0 or j < 0 or i >= mask.shape[1] or j >= mask.shape[0]:
         return False
     if mask[j, i] == 0.0:
