@@ -25,7 +25,8 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # VARIANTS="name=checkpoint ...": more networks in the evaluation (for example the shipped weights).
 # INIT=checkpoint / DNCNN_INIT=checkpoint: the temporal runs / the DnCNN run start from these weights (fine-tuning;
 # their preset must be PRESET's); a resume ignores them.
-# LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay.
+# LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay. EVAL_TIMEOUT: seconds per scene;
+# BENCH_ARGS: more arguments of the closing benchmarks.denoise_cases (for example --compile default --profile).
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
 # NETS="name:preset:weight[:init[:lr]] ...": the temporal runs one by one instead (default: one per WEIGHTS entry,
 # named w02, w05, w1, of PRESET, starting from INIT); lr: that run's learning rate (default LR). A fine-tune of trained
@@ -57,11 +58,11 @@ for s in training/heldout/*.yaml; do
   n=$(basename $s .yaml)
   VAR=(); for r in "${NAMES[@]:1}"; do VAR+=(--variant "$r=$RUNS/$r/best.pt"); done
   for v in $VARIANTS; do VAR+=(--variant "$v"); done
-  timeout 150 python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/${NAMES[0]}/best.pt" "${VAR[@]}" \
+  timeout ${EVAL_TIMEOUT:-150} python3 -m training.evaluate --scenes $s --checkpoint "$RUNS/${NAMES[0]}/best.pt" "${VAR[@]}" \
     --dncnn "$DNCNN" --device $DEV "${EV[@]}" --out "$RUNS/eval/$n" > "$RUNS/eval_$n.log" 2>&1 &
 done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
 tar -czf "$OUT"/eval.tar.gz -C "$RUNS" eval
-timeout ${BENCH_TIMEOUT:-120} python3 -m benchmarks.denoise_cases --device $DEV --repeat ${BENCH_REPEAT:-50} > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
+timeout ${BENCH_TIMEOUT:-120} python3 -m benchmarks.denoise_cases --device $DEV --repeat ${BENCH_REPEAT:-50} $BENCH_ARGS > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
 ls -la "$OUT"; grep -h "all criteria" -A0 "$RUNS"/eval/*/report.md | tee -a "$L"
