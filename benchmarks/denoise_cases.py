@@ -128,8 +128,9 @@ def profile_network(device, preset: str = "fast", H: int = 300, W: int = 400, dt
 
 
 def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400, dtype: str = "bf16",
-                arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50) -> dict:
-    """The denoiser's work (normalise, network, de-normalise, write) on torch tensors, no Warp."""
+                arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50, fuse: bool = True) -> dict:
+    """The denoiser's work (normalise, network, de-normalise, write) on torch tensors, no Warp.
+    fuse=False: the inference copy without the CUDA rewrites of ``foam_warp/denoise/fused.py``."""
     import torch
 
     from foam_warp.denoise.infer import _PRECISIONS, denoise_arrays
@@ -140,7 +141,7 @@ def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400
     if cuda:
         torch.backends.cudnn.benchmark = True
     model = build_model(network_config(arch, preset))
-    net = prepare_inference(model, dev, _PRECISIONS[dtype], channels_last=cuda)
+    net = prepare_inference(model, dev, _PRECISIONS[dtype], channels_last=cuda, fuse=fuse)
     D, Z, M = (torch.from_numpy(a).to(dev) for a in synthetic_arrays(H, W))
     out_D, out_Z = torch.empty_like(D), torch.empty_like(Z)
 
@@ -183,7 +184,8 @@ def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400
             fn()
             times.append((time.perf_counter() - t0) * 1e3)
         name = "cpu"
-    return {"case": f"network_{arch}_{preset}", "device": name, "H": H, "W": W, "arch": arch, "preset": preset,
+    return {"case": f"network_{arch}_{preset}" + ("" if fuse else "_unfused"), "device": name, "H": H, "W": W,
+            "arch": arch, "preset": preset, "fused": fuse and cuda,
             "precision": dtype, "graph": cuda and graph, "parameters": count_parameters(model),
             "median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "repeat": repeat,
             "timing": "CUDA events" if cuda else "host clock"}
@@ -265,6 +267,7 @@ def run_torch_only(device="cuda", H: int = 300, W: int = 400, repeat: int = 50) 
     """Torch-only cases: every preset in bf16 with a graph, the paper preset's variants, the
     reduced-precision error and the training throughput."""
     out = [bench_model(device, p, H, W, repeat=repeat) for p in ("small", "compact", "paper")]
+    out.append(bench_model(device, "compact", H, W, repeat=repeat, fuse=False))
     out += [bench_model(device, "paper", H, W, dtype="fp16", repeat=repeat),
             bench_model(device, "paper", H, W, dtype="fp32", repeat=repeat),
             bench_model(device, "paper", H, W, graph=False, repeat=repeat),

@@ -9,10 +9,12 @@ On CUDA the fast path is: a copy of the network with its body in bf16 (stem in f
 model.py), channels-last memory, cuDNN autotuning, and the whole call (normalisation, network,
 de-normalisation, writes) captured once in a torch CUDA graph and replayed afterwards. The first
 call on a given MapState captures (it synchronises the device once); if capture fails the
-denoiser warns and runs eagerly. On CPU it runs eagerly in float32. ``compile_mode="default"`` (or
-another ``torch.compile`` mode) compiles the network first, fusing its element-wise work (the
-ReLUs, padding, concatenations) into few kernels; the first call then takes the compilation's
-seconds to minutes, and if compiling fails the denoiser warns and runs the network uncompiled.
+denoiser warns and runs eagerly. The inference copy's convolution + ReLU pairs run as one cuDNN
+kernel each, and its poolings as strided maxima (``fused.py``). On CPU it runs eagerly in float32.
+``compile_mode="default"`` (or another ``torch.compile`` mode) compiles the unfused network
+instead, fusing its element-wise work (the ReLUs, padding, concatenations) into few kernels; the
+first call then takes the compilation's seconds to minutes, and if compiling fails the denoiser
+warns and runs the network uncompiled.
 
 A temporal network (``config.temporal``) also reads the previous frame's D*, Z* and writes this
 frame's into its ``TemporalState`` (Warp arrays, so a simulation checkpoint saves them and a
@@ -107,7 +109,8 @@ class MapDenoiser:
         self.config = model.config
         if is_cuda:
             torch.backends.cudnn.benchmark = True
-        self.model = prepare_inference(model, self.torch_device, _PRECISIONS[precision], channels_last=is_cuda)
+        self.model = prepare_inference(model, self.torch_device, _PRECISIONS[precision], channels_last=is_cuda,
+                                       fuse=compile_mode is None)
         self.compiled = compile_mode is not None
         """Whether the network runs compiled (False after a failed compilation)."""
         self._compile_checked = False

@@ -283,11 +283,13 @@ def count_parameters(model: nn.Module) -> int:
 
 
 def prepare_inference(model: ResidualNet, device, dtype: torch.dtype = torch.float32,
-                      channels_last: bool = False) -> ResidualNet:
+                      channels_last: bool = False, fuse: bool = True) -> ResidualNet:
     """An eval-mode copy of ``model`` on ``device`` with its body in ``dtype`` (stem kept fp32).
 
     Batch norms (DnCNN) are folded into their convolutions first, so a bf16 copy has no bf16
-    batch-norm statistics.
+    batch-norm statistics. On CUDA (and ``fuse``) the copy's convolution + ReLU pairs and 2x2
+    poolings are rewritten into fewer kernels (``fused.py``); a copy for torch.compile is left
+    unfused (``fuse=False``), which fuses them its own way.
     """
     m = copy.deepcopy(model).eval()
     if hasattr(m, "fuse_batchnorm"):
@@ -299,6 +301,10 @@ def prepare_inference(model: ResidualNet, device, dtype: torch.dtype = torch.flo
         m.memory_format = torch.channels_last
     for p in m.parameters():
         p.requires_grad_(False)
+    if fuse and torch.device(device).type == "cuda":
+        from .fused import fuse_for_cuda
+
+        fuse_for_cuda(m)
     return m
 
 
