@@ -163,7 +163,11 @@ CUDA_YARDSTICKS = {
 
 # Issue 6, point 4: the paper-scale targets on the GPU; issue 13, point 4: the whole-frame ones (two_boxes
 # ms per step, the 128^3 dam break at CFL 5 ms per frame: Blender FLIP Fluids' 16.7 s / 1000).
-TARGETS = {"p2g": 0.35, "pressure_mg": 3.0, "frame_step": 5.0, "frame_dam_break_128": 16.7}
+# Issue 14, point 2: the shipped denoiser (the temporal `compact` network) under 1 ms a 400x300 map.
+TARGETS = {"p2g": 0.35, "pressure_mg": 3.0, "frame_step": 5.0, "frame_dam_break_128": 16.7,
+           "denoise_compact_temporal": 1.0}
+SHIPPED_DENOISER = "compact"
+"""The preset of the shipped weights, which are temporal: its case times the temporal network."""
 
 
 def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1, frames: int = 3) -> dict:
@@ -308,10 +312,13 @@ def build_cases(suite: str, device) -> list[Case]:
 
     for preset in p.denoise:
         yard = CUDA_YARDSTICKS["unet"] if cuda and preset == "paper" and p.map == (400, 300) else None
-        add(f"denoise_{preset}",
-            lambda preset=preset: denoise_cases.bench_network(device, preset, H=ny, W=nx, warmup=min(w, 2),
-                                                              repeat=rs),
+        temporal = preset == SHIPPED_DENOISER
+        stage = f"denoise_{preset}" + ("_temporal" if temporal else "")
+        add(stage,
+            lambda preset=preset, temporal=temporal: denoise_cases.bench_network(
+                device, preset, H=ny, W=nx, warmup=min(w, 2), repeat=rs, temporal=temporal),
             {"map": f"{nx}x{ny}"}, yardstick=yard,
+            target_ms=TARGETS.get(stage) if p.targets and p.map == (400, 300) else None,
             peers=lambda rec: peers.adaptive_filter_peer(device, rec, p.map_particles, warmup=1, repeat=r))
 
     for n_water, n_foam in p.usd:
