@@ -28,16 +28,18 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay. EVAL_TIMEOUT: seconds per scene;
 # BENCH_ARGS: more arguments of the closing benchmarks.denoise_cases (for example --compile default --profile).
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
-# NETS="name:preset:weight[:init[:lr]] ...": the temporal runs one by one instead (default: one per WEIGHTS entry,
+# NETS="name:preset:weight[:init[:lr[:arch]]] ...": the temporal runs one by one instead (default: one per WEIGHTS entry,
 # named w02, w05, w1, of PRESET, starting from INIT); lr: that run's learning rate (default LR). A fine-tune of trained
 # weights wants a lower one: from the shipped compact at 1e-3 the validation loss went from 0.38 to 9.4 in 10 steps.
 # Example: NETS="half:compact_half:0.02 ct:compact:0.02:foam_warp/denoise/weights/default.pt:1e-4".
+# arch: unet (default) or dncnn, e.g. a temporal DnCNN from the baseline's weights:
+# NETS="dt:paper:0.05:training/report/temporal/cuda_2026-12-22/dncnn_ft.pt:1e-4:dncnn".
 if [ -z "$NETS" ]; then for w in ${WEIGHTS:-0.02 0.05 0.1}; do NETS+="w${w#0.}:${PRESET:-fast}:$w:$INIT "; done; fi
 NAMES=(); for n in $NETS; do NAMES+=("${n%%:*}"); done
 if [ "${TRAIN_DNCNN:-1}" = 1 ]; then DNCNN="${DNCNN:-$RUNS/dncnn/best.pt}"; DN=(dncnn); else DNCNN="${DNCNN:-training/report/dncnn.pt}"; DN=(); fi
 if [ "${PHASE:-train}" = train ]; then
-for n in $NETS; do IFS=: read -r name preset w init lr <<< "$n"
-  python3 -m training.train --data $DIRS --out "$RUNS/$name" --arch unet --preset $preset --temporal \
+for n in $NETS; do IFS=: read -r name preset w init lr arch <<< "$n"
+  python3 -m training.train --data $DIRS --out "$RUNS/$name" --arch ${arch:-unet} --preset $preset --temporal \
     --temporal-weight $w --lr ${lr:-${LR:-1e-3}} --time-limit $MINUTES --device $DEV "${COMMON[@]}" --no-progress ${RESUME:+--resume} ${init:+--init "$init"} > "$RUNS/$name.log" 2>&1 &
 done
 [ ${#DN[@]} -gt 0 ] && python3 -m training.train --data $DIRS --out "$RUNS/dncnn" --arch dncnn --preset paper --lr ${DNCNN_LR:-3e-4} \
