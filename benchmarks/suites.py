@@ -163,11 +163,18 @@ CUDA_YARDSTICKS = {
 
 # Issue 6, point 4: the paper-scale targets on the GPU; issue 13, point 4: the whole-frame ones (two_boxes
 # ms per step, the 128^3 dam break at CFL 5 ms per frame: Blender FLIP Fluids' 16.7 s / 1000).
-# Issue 14, point 2: the shipped denoiser (the temporal `compact` network) under 1 ms a 400x300 map.
+# Issue 14, point 2: the shipped denoiser network under 1 ms a 400x300 map ("denoise_shipped").
 TARGETS = {"p2g": 0.35, "pressure_mg": 3.0, "frame_step": 5.0, "frame_dam_break_128": 16.7,
-           "denoise_compact_temporal": 1.0}
-SHIPPED_DENOISER = "compact"
-"""The preset of the shipped weights, which are temporal: its case times the temporal network."""
+           "denoise_shipped": 1.0}
+
+
+def shipped_denoiser() -> tuple[str, bool]:
+    """(preset, temporal) of the shipped weights' network, read from their checkpoint: the suites'
+    case of that preset times the network as it ships."""
+    from foam_warp.denoise.checkpoint import DEFAULT_WEIGHTS, load_checkpoint
+
+    config = load_checkpoint(DEFAULT_WEIGHTS)["config"]
+    return config["preset"], bool(config.get("temporal"))
 
 
 def bench_frame(device, scene: str, overrides: list[str], warmup_frames: int = 1, frames: int = 3) -> dict:
@@ -310,15 +317,17 @@ def build_cases(suite: str, device) -> list[Case]:
         add("foam_advect", lambda n=n: foam_cases.bench_advect(device, n_foam=n, resolution=p.foam_res, repeat=r),
             {"foam": n, "res": p.foam_res}, axis="particles", x=n)
 
+    shipped_preset, shipped_temporal = shipped_denoiser() if p.denoise else (None, False)
     for preset in p.denoise:
         yard = CUDA_YARDSTICKS["unet"] if cuda and preset == "paper" and p.map == (400, 300) else None
-        temporal = preset == SHIPPED_DENOISER
+        shipped = preset == shipped_preset
+        temporal = shipped and shipped_temporal
         stage = f"denoise_{preset}" + ("_temporal" if temporal else "")
         add(stage,
             lambda preset=preset, temporal=temporal: denoise_cases.bench_network(
                 device, preset, H=ny, W=nx, warmup=min(w, 2), repeat=rs, temporal=temporal),
             {"map": f"{nx}x{ny}"}, yardstick=yard,
-            target_ms=TARGETS.get(stage) if p.targets and p.map == (400, 300) else None,
+            target_ms=TARGETS["denoise_shipped"] if shipped and p.targets and p.map == (400, 300) else None,
             peers=lambda rec: peers.adaptive_filter_peer(device, rec, p.map_particles, warmup=1, repeat=r))
 
     for n_water, n_foam in p.usd:

@@ -83,6 +83,18 @@ def _cudnn_fuses(conv: nn.Conv2d) -> bool:
         return False
 
 
+def _conv_relu_pairs(seq: nn.Sequential) -> list[int]:
+    """Indices i of seq's fusable (Conv2d, ReLU) pairs (seq[i], seq[i + 1]), non-overlapping."""
+    mods, found, i = list(seq), [], 0
+    while i + 1 < len(mods):
+        if _fusable(mods[i]) and isinstance(mods[i + 1], nn.ReLU):
+            found.append(i)
+            i += 2
+        else:
+            i += 1
+    return found
+
+
 def fuse_modules(model: nn.Module, convs: bool = True) -> nn.Module:
     """In place: every (Conv2d, ReLU) pair of an nn.Sequential becomes a ConvReLU (when ``convs``)
     and every 2x2 nn.MaxPool2d a MaxPool2x2. Returns the model."""
@@ -90,35 +102,20 @@ def fuse_modules(model: nn.Module, convs: bool = True) -> nn.Module:
         for name, child in list(parent.named_children()):
             if _is_pool_2x2(child):
                 setattr(parent, name, MaxPool2x2())
-        if not (convs and isinstance(parent, nn.Sequential)):
-            continue
-        mods, out, i = list(parent), [], 0
-        while i < len(mods):
-            if _fusable(mods[i]) and i + 1 < len(mods) and isinstance(mods[i + 1], nn.ReLU):
-                out.append(ConvReLU(mods[i]))
-                i += 2
-            else:
-                out.append(mods[i])
-                i += 1
-        if len(out) != len(mods):
+        pairs = _conv_relu_pairs(parent) if convs and isinstance(parent, nn.Sequential) else []
+        if pairs:
+            mods = list(parent)
+            for i in reversed(pairs):
+                mods[i:i + 2] = [ConvReLU(mods[i])]
             parent._modules.clear()
-            for j, m in enumerate(out):
+            for j, m in enumerate(mods):
                 parent.add_module(str(j), m)
     return model
-
-
-def _first_pair_conv(model: nn.Module) -> nn.Conv2d | None:
-    for seq in model.modules():
-        if isinstance(seq, nn.Sequential):
-            mods = list(seq)
-            for a, b in zip(mods, mods[1:]):
-                if _fusable(a) and isinstance(b, nn.ReLU):
-                    return a
-    return None
 
 
 def fuse_for_cuda(model: nn.Module) -> nn.Module:
     """fuse_modules on an inference copy that lives on CUDA, the convolutions only if cuDNN fuses
     them there (tried once on the first convolution that would be fused)."""
-    conv = _first_pair_conv(model)
+    conv = next((seq[i] for seq in model.modules() if isinstance(seq, nn.Sequential)
+                 for i in _conv_relu_pairs(seq)), None)
     return fuse_modules(model, convs=conv is not None and conv.weight.is_cuda and _cudnn_fuses(conv))

@@ -66,6 +66,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .fused import fuse_for_cuda
+
 ARCHS = ("unet", "dncnn")
 PRESETS = ("paper", "compact", "compact_half", "small", "fast")
 
@@ -302,8 +304,6 @@ def prepare_inference(model: ResidualNet, device, dtype: torch.dtype = torch.flo
     for p in m.parameters():
         p.requires_grad_(False)
     if fuse and torch.device(device).type == "cuda":
-        from .fused import fuse_for_cuda
-
         fuse_for_cuda(m)
     return m
 
