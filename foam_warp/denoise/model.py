@@ -82,9 +82,9 @@ _PRESET_FIELDS = {
                             decoder_channels=32, decoder_convs=(2, 2, 2)),
     ("unet", "fast"): dict(kernel=3, channels=(32, 48, 64, 96), convs=(2, 2, 2, 2),
                            decoder_channels=32, decoder_convs=(2, 2, 2, 2)),
-    ("dncnn", "paper"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=0, decoder_convs=()),
-    ("dncnn", "compact"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=0, decoder_convs=()),
-    ("dncnn", "small"): dict(kernel=3, channels=(32,), convs=(8,), decoder_channels=0, decoder_convs=()),
+    ("dncnn", "paper"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=(), decoder_convs=()),
+    ("dncnn", "compact"): dict(kernel=3, channels=(64,), convs=(17,), decoder_channels=(), decoder_convs=()),
+    ("dncnn", "small"): dict(kernel=3, channels=(32,), convs=(8,), decoder_channels=(), decoder_convs=()),
 }
 
 
@@ -94,9 +94,9 @@ class NetworkConfig:
 
     arch: ``unet`` (the paper's network) or ``dncnn`` (Zhang et al. 2017, the baseline).
     preset: ``paper`` or ``small`` (the name the sizes came from; checked on resume).
-    kernel: convolution size. For ``unet``: channels/convs per encoder stage, decoder_channels and
-    decoder_convs per decoder level from the deepest up. For ``dncnn``: channels = (features,),
-    convs = (total conv layers,); the decoder fields are unused (0, ()).
+    kernel: convolution size. For ``unet``: channels/convs per encoder stage, decoder_channels
+    (widths; one int: the same for all) and decoder_convs per decoder level from the deepest up. For ``dncnn``: channels = (features,),
+    convs = (total conv layers,); the decoder fields are unused ((), ()).
     d_scale: D normalisation (m/s). res_scale_d, res_scale_z: residual units (dimensionless).
     z_eps: floor of the per-map depth standard deviation.
     temporal: the previous frame's refined maps are three more inputs (module docstring).
@@ -109,7 +109,7 @@ class NetworkConfig:
     kernel: int = 5
     channels: tuple[int, ...] = (64, 128, 256, 512, 512)
     convs: tuple[int, ...] = (2, 2, 3, 3, 4)
-    decoder_channels: int = 64
+    decoder_channels: tuple[int, ...] = (64, 64, 64, 64, 64)
     decoder_convs: tuple[int, ...] = (4, 4, 4, 2, 2)
     d_scale: float = 1.0
     res_scale_d: float = 1.0
@@ -119,6 +119,9 @@ class NetworkConfig:
     unshuffle: int = 1
 
     def __post_init__(self):
+        if isinstance(self.decoder_channels, int) and not isinstance(self.decoder_channels, bool):
+            # one width for every decoder level (the form of checkpoints before 2026-12-25)
+            object.__setattr__(self, "decoder_channels", (self.decoder_channels,) * len(self.decoder_convs))
         if self.arch not in ARCHS:
             raise ValueError(f"unknown arch {self.arch!r} (expected one of {ARCHS})")
         if self.kernel < 1 or self.kernel % 2 == 0:
@@ -127,6 +130,8 @@ class NetworkConfig:
             raise ValueError("channels and convs must be non-empty, of equal length, convs >= 1")
         if self.arch == "unet" and len(self.decoder_convs) != len(self.channels):
             raise ValueError("unet needs one decoder level per encoder stage")
+        if len(self.decoder_channels) != len(self.decoder_convs) or min(self.decoder_channels, default=1) < 1:
+            raise ValueError("decoder_channels needs one width >= 1 per decoder level (or one width for all)")
         if self.arch == "dncnn" and self.convs[0] < 2:
             raise ValueError("dncnn needs at least 2 layers")
         if not isinstance(self.temporal, bool):
@@ -217,7 +222,7 @@ class ResidualUNet(ResidualNet):
         if config.arch != "unet":
             raise ValueError(f"ResidualUNet needs arch 'unet', got {config.arch!r}")
         self.config = config
-        k, ch, dc = config.kernel, config.channels, config.decoder_channels
+        k, ch = config.kernel, config.channels
         s = config.unshuffle
         self.stem = _conv(config.in_channels * s * s, ch[0], k)
         self.encoder = nn.ModuleList()
@@ -231,14 +236,14 @@ class ResidualUNet(ResidualNet):
         self.up = nn.ModuleList()
         self.decoder = nn.ModuleList()
         cin = ch[-1]
-        for level, n in zip(reversed(range(len(ch))), config.decoder_convs):
+        for level, n, dc in zip(reversed(range(len(ch))), config.decoder_convs, config.decoder_channels):
             self.up.append(nn.ConvTranspose2d(cin, dc, 2, stride=2))
             layers = [_conv(dc + ch[level], dc, k), nn.ReLU(inplace=True)]
             for _ in range(n - 1):
                 layers += [_conv(dc, dc, k), nn.ReLU(inplace=True)]
             self.decoder.append(nn.Sequential(*layers))
             cin = dc
-        self.head = _zero_conv(dc, 2 * s * s, k)
+        self.head = _zero_conv(cin, 2 * s * s, k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         height, width = x.shape[-2:]
