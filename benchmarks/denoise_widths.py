@@ -1,6 +1,6 @@
 """Where the denoiser's time goes, and what narrower networks would take (issue 14, point 2).
 
-For each network variant (a temporal U-Net config, random weights: the time does not depend on
+For each network variant (a temporal network config, random weights: the time does not depend on
 them): one ``MapDenoiser`` call on a 400x300 map (bf16, channels-last, fused, CUDA graph) and the
 network alone on a ready input tensor (CUDA graph), so the difference is the cost of the
 normalisation, de-normalisation and writes around it. ``--profile`` adds the kernels of one eager
@@ -16,13 +16,15 @@ import statistics
 
 from .denoise_cases import profile_network, synthetic_maps
 
+# name: (arch, preset, overrides of the preset's fields); every variant is temporal
 VARIANTS = {
-    "compact": {},
-    "top48": dict(channels=(48, 128, 128, 128, 128), decoder_channels=(64, 64, 64, 64, 48)),
-    "top32": dict(channels=(32, 128, 128, 128, 128), decoder_channels=(64, 64, 64, 64, 32)),
-    "top32_l1_64": dict(channels=(32, 64, 128, 128, 128), decoder_channels=(64, 64, 64, 64, 32)),
-    "top32_4lv": dict(channels=(32, 128, 128, 128), convs=(2, 2, 3, 3), decoder_channels=(64, 64, 64, 32),
-                      decoder_convs=(4, 4, 2, 2)),
+    "compact": ("unet", "compact", {}),
+    "slim": ("unet", "slim", {}),
+    "slimmer": ("unet", "slimmer", {}),
+    "top48": ("unet", "compact", dict(channels=(48, 128, 128, 128, 128), decoder_channels=(64, 64, 64, 64, 48))),
+    "slim_4lv": ("unet", "slim", dict(channels=(32, 128, 128, 128), convs=(2, 2, 3, 3), decoder_channels=(64, 64, 64, 32),
+                                      decoder_convs=(4, 4, 2, 2))),
+    "dncnn": ("dncnn", "paper", {}),
 }
 
 
@@ -43,7 +45,7 @@ def _cuda_times(fn, warmup: int, repeat: int) -> dict:
     return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times)}
 
 
-def time_variant(name: str, overrides: dict, device: str = "cuda", H: int = 300, W: int = 400,
+def time_variant(name: str, device: str = "cuda", H: int = 300, W: int = 400,
                  warmup: int = 20, repeat: int = 100) -> dict:
     import torch
     import warp as wp
@@ -51,7 +53,8 @@ def time_variant(name: str, overrides: dict, device: str = "cuda", H: int = 300,
     from foam_warp.denoise.infer import MapDenoiser
     from foam_warp.denoise.model import build_model, count_parameters, network_config
 
-    config = network_config("unet", "compact", temporal=True, **overrides)
+    arch, preset, overrides = VARIANTS[name]
+    config = network_config(arch, preset, temporal=True, **overrides)
     model = build_model(config)
     torch.nn.init.normal_(model.head.weight, std=0.01)
     den = MapDenoiser(model, device)
@@ -101,7 +104,7 @@ def main(argv=None) -> None:
     torch.backends.cudnn.benchmark = True
     out = {"warp": wp.__version__, "torch": torch.__version__, "gpu": torch.cuda.get_device_name(), "results": []}
     for name in args.variants:
-        out["results"].append(time_variant(name, VARIANTS[name], args.device, repeat=args.repeat))
+        out["results"].append(time_variant(name, args.device, repeat=args.repeat))
     if args.profile:
         prof = profile_network(args.device, "compact", temporal=True, top=200)
         out["profile"] = prof | {"groups_ms": group_kernels(prof)}

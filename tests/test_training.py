@@ -165,9 +165,26 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(data_dir, tmp_path):
     for k, v in src["model"].items():
         torch.testing.assert_close(ckpt["model"][k], v, atol=1e-6, rtol=0)
     assert metrics["initial_val_loss"] == pytest.approx(src["extra"]["best_val_loss"], rel=1e-4)
-    with pytest.raises(CheckpointError, match="architecture mismatch"):
+    with pytest.raises(CheckpointError, match="cannot start a compact network from its small weights"):
         train(_train_args(data_dir, tmp_path / "c", "--steps", "2", "--preset", "compact",
                           "--init", str(tmp_path / "a" / "best.pt")))
+    with pytest.raises(CheckpointError, match="architecture mismatch"):
+        train(_train_args(data_dir, tmp_path / "c", "--steps", "2", "--arch", "dncnn",
+                          "--init", str(tmp_path / "a" / "best.pt")))
+
+
+def test_init_narrows_a_compact_checkpoint_to_slim(data_dir, tmp_path):
+    from foam_warp.denoise.model import build_model, network_config
+    from foam_warp.denoise.checkpoint import save_checkpoint
+
+    source = network_config("unet", "compact", d_scale=0.7, res_scale_d=0.3)
+    save_checkpoint(tmp_path / "compact.pt", build_model(source), source)
+    train(_train_args(data_dir, tmp_path / "s", "--steps", "1", "--val-every", "1", "--patch", "32",
+                      "--batch", "2", "--val-patches", "2", "--preset", "slim",
+                      "--init", str(tmp_path / "compact.pt")))
+    config = load_checkpoint(tmp_path / "s" / "last.pt")["config"]
+    assert config["preset"] == "slim" and config["channels"][0] == 32 and config["decoder_channels"][-1] == 32
+    assert config["d_scale"] == 0.7 and config["res_scale_d"] == 0.3
 
 
 def _cli(*args, env=None):

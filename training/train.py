@@ -43,10 +43,11 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
-from foam_warp.denoise.checkpoint import (check_architecture, config_from_checkpoint,
+from foam_warp.denoise.checkpoint import (CheckpointError, check_architecture, config_from_checkpoint,
                                           load_checkpoint, load_state, save_checkpoint)
 from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config, temporal_state,
                                      normalize_maps, residual_loss, residual_target)
+from foam_warp.denoise.narrow import narrow_state
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
@@ -206,6 +207,17 @@ def train(args: argparse.Namespace) -> dict:
         ctx.close()
 
 
+def _narrowed(path, config, state: dict, preset: str):
+    """A U-Net checkpoint's config and weights as the narrower ``preset``'s (narrow.py), keeping its
+    normalisation and temporal input."""
+    fields = network_config("unet", preset)
+    try:
+        target = config.replace(preset=preset, channels=fields.channels, decoder_channels=fields.decoder_channels)
+        return target, narrow_state(config, state, target)
+    except ValueError as e:
+        raise CheckpointError(path, f"cannot start a {preset} network from its {config.preset} weights: {e}") from None
+
+
 def _train(args, ctx: _Dist) -> dict:
     out = Path(args.out)
     device = ctx.device
@@ -229,8 +241,10 @@ def _train(args, ctx: _Dist) -> dict:
     elif args.init:
         init = load_checkpoint(args.init)
         config = config_from_checkpoint(args.init, init)
-        check_architecture(args.init, config, args.arch, args.preset)
         init_state = {k: v.float() for k, v in init["model"].items()}
+        if args.preset is not None and args.preset != config.preset and config.arch == "unet" == (args.arch or "unet"):
+            config, init_state = _narrowed(args.init, config, init_state, args.preset)
+        check_architecture(args.init, config, args.arch, args.preset)
         if args.temporal and not config.temporal:
             config, init_state = temporal_state(config, init_state)
     else:

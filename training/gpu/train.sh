@@ -26,7 +26,8 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # INIT=checkpoint / DNCNN_INIT=checkpoint: the temporal runs / the DnCNN run start from these weights (fine-tuning;
 # their preset must be PRESET's); a resume ignores them.
 # LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay. EVAL_TIMEOUT: seconds per scene;
-# BENCH_ARGS: more arguments of the closing benchmarks.denoise_cases (for example --compile default --profile).
+# BENCH_ARGS: more arguments of the closing benchmark BENCH (default benchmarks.denoise_cases; for example
+# --compile default --profile; BENCH=benchmarks.denoise_widths times the presets' widths).
 # PRESET: the U-Net preset of the temporal runs (default fast; small is 2.8x its parameters at about its speed).
 # NETS="name:preset:weight[:init[:lr[:arch]]] ...": the temporal runs one by one instead (default: one per WEIGHTS entry,
 # named w02, w05, w1, of PRESET, starting from INIT); lr: that run's learning rate (default LR). A fine-tune of trained
@@ -66,5 +67,5 @@ done
 wait; el eval 0
 tail -n 3 "$RUNS"/eval_*.log >> "$L"
 tar -czf "$OUT"/eval.tar.gz -C "$RUNS" eval
-timeout ${BENCH_TIMEOUT:-120} python3 -m benchmarks.denoise_cases --device $DEV --repeat ${BENCH_REPEAT:-50} $BENCH_ARGS > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
+timeout ${BENCH_TIMEOUT:-120} python3 -m ${BENCH:-benchmarks.denoise_cases} --device $DEV --repeat ${BENCH_REPEAT:-50} $BENCH_ARGS > "$OUT"/denoise_bench.json 2>> "$L"; el bench $?
 ls -la "$OUT"; grep -h "all criteria" -A0 "$RUNS"/eval/*/report.md | tee -a "$L"

@@ -1,0 +1,113 @@
+"""A trained U-Net's weights as the start of a narrower one (issue 14, point 2: a faster preset).
+
+``narrow_state(source, state, target)`` maps the weights of a ``unet`` of config ``source`` onto
+one of config ``target`` with the same topology (levels, convolutions per stage, kernel, inputs)
+and per-level widths at most the source's. Every convolution's output channels form one group;
+a narrower group keeps the source channels that matter most, scored by the norm of the weights
+that make each channel times the norm of the weights that read it (a channel nobody reads, or
+that is never made, scores 0). The readers of a group (the next convolution, and for an encoder
+stage's last one the next stage and the decoder's skip input; for a decoder level's last one
+the next up-convolution or the head) then read the kept channels at the same offsets.
+
+Where a source group's dropped channels are never read, the narrower network computes exactly
+what the source computed (tests/test_denoise_narrow.py); otherwise it starts close to it, and a
+fine-tune (``training.train --init SOURCE --preset NARROWER``) recovers the rest.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from .model import NetworkConfig
+
+
+@dataclasses.dataclass
+class _Layer:
+    name: str            # parameter prefix (name.weight, name.bias)
+    out_group: int       # the group of channels this layer makes
+    in_groups: list      # the groups its input concatenates, in order (-1: the network's input)
+    transposed: bool = False  # ConvTranspose2d: weight is (in, out, kh, kw)
+
+
+def _layers(config: NetworkConfig) -> tuple[list[_Layer], list[int]]:
+    """The U-Net's convolutions in forward order and the width of every group."""
+    layers: list[_Layer] = []
+    widths: list[int] = []
+
+    def add(name, inputs, width, transposed=False):
+        widths.append(width)
+        layers.append(_Layer(name, len(widths) - 1, inputs, transposed))
+        return len(widths) - 1
+
+    ch = config.channels
+    g = add("stem", [-1], ch[0])
+    skips = []
+    for i, n in enumerate(config.convs):
+        for j in range(n - 1 if i == 0 else n):
+            g = add(f"encoder.{i}.{2 * j}", [g], ch[i])
+        skips.append(g)
+    for d, (level, n) in enumerate(zip(reversed(range(len(ch))), config.decoder_convs)):
+        dc = config.decoder_channels[d]
+        u = add(f"up.{d}", [g], dc, transposed=True)
+        g = add(f"decoder.{d}.0", [u, skips[level]], dc)
+        for m in range(1, n):
+            g = add(f"decoder.{d}.{2 * m}", [g], dc)
+    layers.append(_Layer("head", -2, [g]))
+    return layers, widths
+
+
+def _check(source: NetworkConfig, target: NetworkConfig) -> None:
+    if source.arch != "unet" or target.arch != "unet":
+        raise ValueError("narrowing maps a unet onto a unet")
+    same = ("kernel", "convs", "decoder_convs", "temporal", "unshuffle")
+    diff = [f for f in same if getattr(source, f) != getattr(target, f)]
+    if diff:
+        raise ValueError(f"narrowing keeps the topology; {', '.join(diff)} differ")
+    if any(t > s for t, s in zip(target.channels + target.decoder_channels, source.channels + source.decoder_channels)):
+        raise ValueError(f"narrowing cannot widen: {target.channels}/{target.decoder_channels} "
+                         f"against {source.channels}/{source.decoder_channels}")
+
+
+def narrow_state(source: NetworkConfig, state: dict, target: NetworkConfig) -> dict:
+    """The state dict of a ``target`` network from a ``source`` network's (module docstring)."""
+    _check(source, target)
+    layers, src_w = _layers(source)
+    _, dst_w = _layers(target)
+    w = {k: v.float() for k, v in state.items()}
+    score = [torch.zeros(n) for n in src_w]
+    made = [torch.zeros(n) for n in src_w]
+    for layer in layers:  # how strongly each channel is made and read
+        wt = w[f"{layer.name}.weight"]
+        if layer.transposed:
+            wt = wt.transpose(0, 1)
+        if layer.out_group >= 0:
+            made[layer.out_group] += wt.flatten(1).norm(dim=1)
+        read = wt.transpose(0, 1).flatten(1).norm(dim=1)
+        offset = 0
+        for g in layer.in_groups:
+            n = src_w[g] if g >= 0 else read.numel()
+            if g >= 0:
+                score[g] += read[offset:offset + n]
+            offset += n
+    keep = []
+    for g, n_dst in enumerate(dst_w):
+        order = torch.argsort(score[g] * made[g], descending=True, stable=True)
+        keep.append(torch.sort(order[:n_dst]).values)
+    out = {}
+    for layer in layers:
+        wt, bias = w[f"{layer.name}.weight"], w.get(f"{layer.name}.bias")
+        out_dim, in_dim = (1, 0) if layer.transposed else (0, 1)
+        if layer.out_group >= 0:
+            wt = wt.index_select(out_dim, keep[layer.out_group])
+            if bias is not None:
+                bias = bias.index_select(0, keep[layer.out_group])
+        idx, offset = [], 0
+        for g in layer.in_groups:
+            n = src_w[g] if g >= 0 else wt.shape[in_dim]
+            idx.append(torch.arange(n) + offset if g < 0 else keep[g] + offset)
+            offset += n
+        out[f"{layer.name}.weight"] = wt.index_select(in_dim, torch.cat(idx)).contiguous()
+        if bias is not None:
+            out[f"{layer.name}.bias"] = bias.contiguous()
+    return out

@@ -1,0 +1,71 @@
+"""narrow.py: a U-Net's weights mapped onto a narrower one (issue 14, point 2)."""
+import pytest
+import torch
+
+from foam_warp.denoise.model import build_model, network_config
+from foam_warp.denoise.narrow import _layers, narrow_state
+
+SOURCE = dict(kernel=3, channels=(8, 8), convs=(2, 2), decoder_channels=(8, 8), decoder_convs=(1, 2))
+
+
+def _kill(model, layer, channels):
+    """Channels `channels` of `layer`'s output are 0 for every input (zero weights and bias)."""
+    conv = model.get_submodule(layer.name)
+    with torch.no_grad():
+        if layer.transposed:
+            conv.weight[:, channels] = 0
+        else:
+            conv.weight[channels] = 0
+        conv.bias[channels] = -1.0 if not layer.transposed else 0.0  # ReLU(-1) = 0 as well
+
+
+@pytest.mark.parametrize("temporal", [False, True])
+def test_dropping_dead_channels_computes_the_same(temporal):
+    torch.manual_seed(0)
+    source = network_config("unet", "compact", temporal=temporal, **SOURCE)
+    target = source.replace(channels=(4, 8), decoder_channels=(8, 4))
+    model = build_model(source)
+    torch.nn.init.normal_(model.head.weight, std=0.1)
+    layers, widths = _layers(source)
+    _, narrow_widths = _layers(target)
+    g = torch.Generator().manual_seed(1)
+    for layer in layers:
+        if layer.out_group >= 0 and narrow_widths[layer.out_group] < widths[layer.out_group]:
+            dead = torch.randperm(widths[layer.out_group], generator=g)[:widths[layer.out_group] - narrow_widths[layer.out_group]]
+            _kill(model, layer, dead)
+    small = build_model(target)
+    small.load_state_dict(narrow_state(source, model.state_dict(), target), strict=True)
+    x = torch.randn(2, source.in_channels, 16, 24)
+    with torch.no_grad():
+        want, got = model.eval()(x), small.eval()(x)
+    assert want.abs().max() > 1e-3
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_live_channels_are_kept_before_dead_ones():
+    torch.manual_seed(0)
+    source = network_config("unet", "compact", **SOURCE)
+    model = build_model(source)
+    layers, _ = _layers(source)
+    _kill(model, layers[0], [0, 2, 5, 7])  # the stem's channels 1, 3, 4, 6 stay live
+    narrow = narrow_state(source, model.state_dict(), source.replace(channels=(4, 8)))
+    torch.testing.assert_close(narrow["stem.weight"], model.stem.weight.detach()[[1, 3, 4, 6]])
+
+
+def test_shipped_compact_narrows_to_the_slim_presets():
+    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
+
+    model = build_model_from_checkpoint("default")
+    for preset in ("slim", "slimmer"):
+        target = network_config("unet", preset, temporal=model.config.temporal)
+        build_model(target).load_state_dict(narrow_state(model.config, model.state_dict(), target), strict=True)
+
+
+def test_topology_changes_and_widening_are_refused():
+    source = network_config("unet", "compact", **SOURCE)
+    with pytest.raises(ValueError, match="convs"):
+        narrow_state(source, {}, source.replace(convs=(2, 1)))
+    with pytest.raises(ValueError, match="widen"):
+        narrow_state(source, {}, source.replace(channels=(16, 8)))
+    with pytest.raises(ValueError, match="temporal"):
+        narrow_state(source, {}, source.replace(temporal=True))
