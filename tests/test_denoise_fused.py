@@ -87,3 +87,40 @@ def test_cuda_inference_copy_is_fused_and_matches(preset):
     torch.testing.assert_close(Dg.cpu()[c], Dr[c], rtol=3e-2, atol=3e-2)  # the bf16 tolerance of test_denoise
     torch.testing.assert_close(Zg.cpu()[c], Zr[c], rtol=3e-2, atol=3e-2)
     assert not torch.equal(Dr[c], D[c])  # the head's random weights change the maps
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_split_stem_keeps_the_fp32_inputs_precision(dtype):
+    """A difference filter over a smooth depth ramp with 1e-3 noise: the split stem in 16 bits
+    gives the fp32 stem's output to the output's rounding, where the plain 16-bit stem (input
+    rounded to 16 bits) loses the noise."""
+    from foam_warp.denoise.fused import SplitStemReLU
+
+    g = torch.Generator().manual_seed(0)
+    conv = nn.Conv2d(3, 8, 5, padding=2)
+    with torch.no_grad():
+        conv.weight.normal_(0, 0.2, generator=g)
+        conv.weight -= conv.weight.mean(dim=(2, 3), keepdim=True)  # zero-sum kernels: differences
+        conv.bias.uniform_(-1e-3, 1e-3, generator=g)
+    y, x = torch.meshgrid(torch.linspace(0, 1, 24), torch.linspace(0, 1, 32), indexing="ij")
+    z = 1.5 + 0.8 * x + 0.5 * y + 1e-3 * torch.randn(24, 32, generator=g)
+    inp = torch.stack([z, 2.0 - z, torch.ones_like(z)])[None]
+    with torch.no_grad():
+        want = F.relu(conv(inp))
+        got = SplitStemReLU(conv, dtype, fuse_relu=False)(inp).float()
+        naive = F.relu(F.conv2d(inp.to(dtype), conv.weight.to(dtype), conv.bias.to(dtype), padding=2)).float()
+    inner = (slice(None), slice(None), slice(2, -2), slice(2, -2))  # away from the zero padding's edge
+    rounding = float((want.to(dtype).float() - want)[inner].abs().max())  # the output's own rounding
+    err = float((got - want)[inner].abs().max())
+    assert err <= 1.1 * rounding
+    assert float((naive - want)[inner].abs().max()) > 20 * err
+
+
+@pytest.mark.skipif(not CUDA, reason="needs CUDA")
+def test_cuda_bf16_copy_runs_the_split_stem():
+    from foam_warp.denoise.fused import SplitStemReLU
+
+    model = _perturbed(build_model(network_config("unet", "fast", temporal=True)))
+    net = prepare_inference(model, torch.device("cuda:0"), torch.bfloat16, channels_last=True)
+    assert isinstance(net.fused_stem, SplitStemReLU)
+    assert prepare_inference(model, torch.device("cuda:0"), torch.float32)._modules.get("fused_stem") is None

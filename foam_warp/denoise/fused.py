@@ -4,6 +4,8 @@
   (``torch.cudnn_convolution_relu``: the convolution, its bias and the ReLU in one kernel, rounded
   once), where the plain network launches three kernels: the convolution, the bias addition and
   the ReLU. Off CUDA it is the plain convolution and ReLU.
+- ``SplitStemReLU``: the fp32 stem (the first convolution) as one 16-bit convolution of the
+  input split into two 16-bit parts, as precise as fp32 for what the stem reads.
 - ``MaxPool2x2``: 2x2 max pooling as the maximum of the four strided sub-grids. That is three
   element-wise kernels, and on these channels-last maps they are faster than PyTorch's pooling
   kernel. The maximum is exact, so the result is the same.
@@ -45,6 +47,39 @@ class ConvReLU(nn.Module):
         if not x.is_cuda:
             return F.relu(c(x))
         return torch.cudnn_convolution_relu(x, c.weight, c.bias, c.stride, c.padding, c.dilation, c.groups)
+
+
+class SplitStemReLU(nn.Module):
+    """relu(stem(x)) of an fp32 input in a 16-bit dtype, without losing the input's precision.
+
+    The stem reads depth noise of ~1e-3 of the normalised depth range, below bf16's resolution
+    (model.py), so the plain network runs it in fp32: on an H100 an NCHW fp32 kernel with two
+    layout conversions, 0.12 ms of a 1.44 ms call (2026-12-25 profile). Here x = hi + lo and
+    w = w_hi + w_lo are each split into two 16-bit numbers, and one 16-bit convolution (fp32
+    accumulation) of the input channels [hi, lo, hi] with the weights [w_hi, w_hi, w_lo] gives
+    hi*w_hi + lo*w_hi + hi*w_lo: the product to about 16 significant bits (lo*w_lo, 2^-16 of it,
+    is dropped), rounded once to the 16-bit output the body reads anyway.
+    """
+
+    def __init__(self, conv: nn.Conv2d, dtype: torch.dtype, fuse_relu: bool):
+        super().__init__()
+        w = conv.weight.detach().float()
+        w_hi = w.to(dtype)
+        weight = torch.cat([w_hi, w_hi, (w - w_hi.float()).to(dtype)], dim=1)
+        if conv.weight.is_contiguous(memory_format=torch.channels_last):
+            weight = weight.contiguous(memory_format=torch.channels_last)
+        self.register_buffer("weight", weight)
+        self.register_buffer("bias", conv.bias.detach().to(dtype))
+        self.stride, self.padding, self.dilation = conv.stride, conv.padding, conv.dilation
+        self.dtype, self.fuse_relu = dtype, fuse_relu
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.float()
+        hi = x.to(self.dtype)
+        x = torch.cat([hi, (x - hi.float()).to(self.dtype), hi], dim=1)
+        if self.fuse_relu and x.is_cuda:
+            return torch.cudnn_convolution_relu(x, self.weight, self.bias, self.stride, self.padding, self.dilation, 1)
+        return F.relu(F.conv2d(x, self.weight, self.bias, self.stride, self.padding, self.dilation))
 
 
 class MaxPool2x2(nn.Module):
@@ -115,7 +150,12 @@ def fuse_modules(model: nn.Module, convs: bool = True) -> nn.Module:
 
 def fuse_for_cuda(model: nn.Module) -> nn.Module:
     """fuse_modules on an inference copy that lives on CUDA, the convolutions only if cuDNN fuses
-    them there (tried once on the first convolution that would be fused)."""
+    them there (tried once on the first convolution that would be fused); a body in a 16-bit
+    dtype also gets its fp32 stem as a SplitStemReLU (``model.fused_stem``)."""
     conv = next((seq[i] for seq in model.modules() if isinstance(seq, nn.Sequential)
                  for i in _conv_relu_pairs(seq)), None)
-    return fuse_modules(model, convs=conv is not None and conv.weight.is_cuda and _cudnn_fuses(conv))
+    convs = conv is not None and conv.weight.is_cuda and _cudnn_fuses(conv)
+    body = model.head.weight.dtype
+    if body in (torch.bfloat16, torch.float16) and _fusable(model.stem):
+        model.fused_stem = SplitStemReLU(model.stem, body, fuse_relu=convs)
+    return fuse_modules(model, convs=convs)

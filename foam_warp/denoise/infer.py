@@ -1,13 +1,18 @@
 """The network denoiser in the simulation loop (stage 6 of DESIGN.md section 1).
 
 MapDenoiser reads the raw maps D, Z, M of a MapState and writes D*, Z* into its accel_f and
-depth_f arrays. Warp and torch share the arrays (``wp.to_torch``, zero-copy on the simulation's
-device) and torch runs on Warp's current stream, so no copy and no host synchronisation sits
-between projection, denoising and curvature.
+depth_f arrays. Warp kernels (``map_io.py``) normalise the maps straight into the network's
+padded input tensor and de-normalise its residual straight into D*, Z* (and a temporal
+network's state): six Warp launches around the network where torch needed about forty
+(2026-12-25, H100: 0.024 ms against 0.127 ms). Warp and torch share the memory (zero-copy on
+the simulation's device) and run on Warp's current stream, so no copy and no host
+synchronisation sits between projection, denoising and curvature. ``denoise_arrays`` is the
+same computation in torch on batches of tensors (training, evaluation, the reference of the
+tests).
 
-On CUDA the fast path is: a copy of the network with its body in bf16 (stem in fp32, see
-model.py), channels-last memory, cuDNN autotuning, and the whole call (normalisation, network,
-de-normalisation, writes) captured once in a torch CUDA graph and replayed afterwards. The first
+On CUDA the fast path is: a copy of the network with its body in bf16 (stem as precise as fp32,
+see model.py and fused.py), channels-last memory, cuDNN autotuning, and the whole call (Warp's
+kernels and the network) captured once in a torch CUDA graph and replayed afterwards. The first
 call on a given MapState captures (it synchronises the device once); if capture fails the
 denoiser warns and runs eagerly. The inference copy's convolution + ReLU pairs run as one cuDNN
 kernel each, and its poolings as strided maxima (``fused.py``). On CPU it runs eagerly in float32.
@@ -124,21 +129,21 @@ class MapDenoiser:
         if self.config.temporal and shape is not None:
             self.temporal = TemporalState.zeros(tuple(shape), self.device)
         self._camera_key = None
+        self._io = None  # map_io.MapIO: the network's input and output kernels for the maps' shape
 
     def reset(self) -> None:
         """Forget the previous frame (a camera cut): the next call denoises as on a first frame."""
         if self.temporal is not None:
             self.temporal.valid.zero_()
 
-    def _state_views(self, shape):
-        import warp as wp
-
+    def _state(self, shape):
+        """A temporal network's state (prev_D, prev_Z, valid) for maps of ``shape``, else None."""
         if not self.config.temporal:
-            return ()
+            return None
         if self.temporal is None or tuple(self.temporal.prev_D.shape) != tuple(shape):
             self.temporal = TemporalState.zeros(tuple(shape), self.device)
         t = self.temporal
-        return tuple(wp.to_torch(a, requires_grad=False) for a in (t.prev_D, t.prev_Z, t.valid))
+        return t.prev_D, t.prev_Z, t.valid
 
     def _check_camera(self, camera) -> None:
         if camera is None:
@@ -148,72 +153,76 @@ class MapDenoiser:
             self.reset()
         self._camera_key = key
 
-    def _views(self, maps):
-        import warp as wp
-
+    def _arrays(self, maps):
         arrays = (maps.accel, maps.depth, maps.mask, maps.accel_f, maps.depth_f)
         for a in arrays:
             if a.device != self.device:
                 raise ValueError(f"maps live on {a.device}, the denoiser on {self.device}")
             if a.shape != arrays[0].shape:
                 raise ValueError(f"map shapes differ: {[x.shape for x in arrays]}")
-        return tuple(wp.to_torch(a, requires_grad=False) for a in arrays)
+        if self._io is None or self._io.shape != tuple(arrays[0].shape):
+            from .map_io import MapIO  # imports Warp's kernels (denoise_arrays alone needs no Warp)
 
-    def _network(self, D, Z, M, prev):
+            self._io = MapIO(self.config, arrays[0].shape, self.device)
+        return arrays
+
+    def _network(self, x):
         if not self.compiled or self._compile_checked:
-            return denoise_arrays(self.model, D, Z, M, prev=prev)
+            return self.model(x)
         try:  # the first call compiles; the state is only written after the network returns
-            out = denoise_arrays(self.model, D, Z, M, prev=prev)
+            r = self.model(x)
         except Exception as e:  # compiling is an optimisation: any failure falls back to the eager network
             warnings.warn(f"MapDenoiser: torch.compile failed ({type(e).__name__}: {str(e)[:300]}); running uncompiled",
                           RuntimeWarning, stacklevel=4)
             self.model, self.compiled = self.model._orig_mod, False
-            out = denoise_arrays(self.model, D, Z, M, prev=prev)
+            r = self.model(x)
         self._compile_checked = True
-        return out
+        return r
 
-    def _run(self, D, Z, M, out_D, out_Z, *state) -> None:
+    def _run(self, arrays, prev) -> None:
+        D, Z, M, out_D, out_Z = arrays
         with torch.no_grad():
-            Ds, Zs = self._network(D, Z, M, state or None)
-            out_D.copy_(Ds)
-            out_Z.copy_(Zs)
-            if state:
-                state[0].copy_(Ds)
-                state[1].copy_(Zs)
-                state[2].fill_(1.0)
+            r = self._network(self._io.prepare(D, Z, M, prev))
+            self._io.finish(r, out_D, out_Z, prev)
 
     def _torch_stream(self):
         import warp as wp
 
         return wp.stream_to_torch(wp.get_stream(self.device))
 
-    def _capture(self, views) -> None:
-        """Warm up on a side stream, then capture one call into a CUDA graph (or give up)."""
+    def _key(self, arrays, prev):
+        return tuple((a.ptr, tuple(a.shape)) for a in arrays + (prev or ())) + (self._io.x.data_ptr(),)
+
+    def _capture(self, arrays, prev) -> None:
+        """Warm up on a side stream, then capture one call into a CUDA graph (or give up). Warp's
+        kernels (MapIO) launch on the same side stream, so the graph holds them too."""
+        import warp as wp
+
         self._graph, self._graph_key = None, None
         main = self._torch_stream()
         side = torch.cuda.Stream(self.torch_device)
         side.wait_stream(main)
-        with torch.cuda.stream(side):
-            kept = [v.clone() for v in views[5:]]  # the warm-up calls must not advance the state
+        state = [wp.to_torch(a, requires_grad=False) for a in prev or ()]
+        with wp.ScopedStream(wp.stream_from_torch(side)), torch.cuda.stream(side):
+            kept = [v.clone() for v in state]  # the warm-up calls must not advance the state
             for _ in range(3):
-                self._run(*views)
-            for v, k in zip(views[5:], kept):
+                self._run(arrays, prev)
+            for v, k in zip(state, kept):
                 v.copy_(k)
-        main.wait_stream(side)
-        graph = torch.cuda.CUDAGraph()
-        try:
-            # thread-local: the writer thread may query CUDA events while this thread captures
-            with torch.cuda.graph(graph, stream=side, capture_error_mode="thread_local"):
-                self._run(*views)
-        except Exception as e:  # capture is an optimisation: any failure falls back to eager
-            warnings.warn(f"MapDenoiser: CUDA graph capture failed ({type(e).__name__}: {e}); running eagerly",
-                          RuntimeWarning, stacklevel=3)
-            self.use_graph = False
-            torch.cuda.synchronize(self.torch_device)
-            return
+            graph = torch.cuda.CUDAGraph()
+            try:
+                # thread-local: the writer thread may query CUDA events while this thread captures
+                with torch.cuda.graph(graph, stream=side, capture_error_mode="thread_local"):
+                    self._run(arrays, prev)
+            except Exception as e:  # capture is an optimisation: any failure falls back to eager
+                warnings.warn(f"MapDenoiser: CUDA graph capture failed ({type(e).__name__}: {e}); running eagerly",
+                              RuntimeWarning, stacklevel=3)
+                self.use_graph = False
+                torch.cuda.synchronize(self.torch_device)
+                return
         main.wait_stream(side)
         self._graph = graph
-        self._graph_key = tuple((v.data_ptr(), tuple(v.shape)) for v in views)
+        self._graph_key = self._key(arrays, prev)
 
     def __call__(self, maps, camera=None) -> None:
         """Denoise maps.accel/depth/mask into maps.accel_f/depth_f (in place, on the maps' device).
@@ -221,15 +230,15 @@ class MapDenoiser:
         camera: the maps' camera (``screen.camera.Camera``); a camera other than the last call's
         is a cut (``reset``). None: no check."""
         self._check_camera(camera)
-        views = self._views(maps)
-        views = views + self._state_views(views[0].shape)
+        arrays = self._arrays(maps)
+        prev = self._state(arrays[0].shape)
         if self.torch_device.type != "cuda":
-            self._run(*views)
+            self._run(arrays, prev)
             return
-        if self.use_graph and self._graph_key != tuple((v.data_ptr(), tuple(v.shape)) for v in views):
-            self._capture(views)
+        if self.use_graph and self._graph_key != self._key(arrays, prev):
+            self._capture(arrays, prev)
         with torch.cuda.stream(self._torch_stream()):
             if self._graph is not None:
                 self._graph.replay()
             else:
-                self._run(*views)
+                self._run(arrays, prev)

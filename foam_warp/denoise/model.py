@@ -213,6 +213,9 @@ class ResidualNet(nn.Module):
     memory_format = torch.contiguous_format
 
     def _run_stem(self, x: torch.Tensor) -> torch.Tensor:
+        fused = self._modules.get("fused_stem")  # relu(stem(x)) of a CUDA inference copy (fused.SplitStemReLU)
+        if fused is not None:
+            return fused(x.contiguous(memory_format=self.memory_format))
         with torch.autocast(x.device.type, enabled=False):
             h = F.relu(self.stem(x.to(self.stem.weight.dtype).contiguous(memory_format=self.memory_format)))
         return h.to(self.head.weight.dtype)
@@ -253,7 +256,8 @@ class ResidualUNet(ResidualNet):
         height, width = x.shape[-2:]
         s = self.config.unshuffle
         m = s * 2 ** self.config.levels
-        x = F.pad(x, (0, (-width) % m, 0, (-height) % m))
+        if height % m or width % m:  # MapDenoiser's input comes padded already (map_io.py)
+            x = F.pad(x, (0, (-width) % m, 0, (-height) % m))
         if s > 1:
             x = F.pixel_unshuffle(x, s)
         h = self._run_stem(x)
