@@ -19,6 +19,8 @@ from .denoise_cases import profile_network, synthetic_maps
 # name: (arch, preset, overrides of the preset's fields); every variant is temporal
 VARIANTS = {
     "compact": ("unet", "compact", {}),
+    "compact4": ("unet", "compact4", {}),
+    "compact3": ("unet", "compact3", {}),
     "slim": ("unet", "slim", {}),
     "slimmer": ("unet", "slimmer", {}),
     "top48": ("unet", "compact", dict(channels=(48, 128, 128, 128, 128), decoder_channels=(64, 64, 64, 64, 48))),

@@ -69,3 +69,36 @@ def test_topology_changes_and_widening_are_refused():
         narrow_state(source, {}, source.replace(channels=(16, 8)))
     with pytest.raises(ValueError, match="temporal"):
         narrow_state(source, {}, source.replace(temporal=True))
+
+
+def test_shallow_state_is_the_source_without_its_deepest_levels():
+    """With the dropped levels' up-convolution at zero in the source, dropping them changes nothing."""
+    from foam_warp.denoise.narrow import shallow_state
+
+    torch.manual_seed(0)
+    source = network_config("unet", "compact", kernel=3, channels=(8, 8, 8), convs=(2, 1, 2),
+                            decoder_channels=(8, 8, 8), decoder_convs=(2, 1, 2), temporal=True)
+    target = source.replace(channels=(8, 8), convs=(2, 1), decoder_channels=(8, 8), decoder_convs=(1, 2))
+    model = build_model(source)
+    torch.nn.init.normal_(model.head.weight, std=0.1)
+    with torch.no_grad():  # what the deepest level hands up is zero: up.1 reads it
+        model.up[1].weight.zero_()
+        model.up[1].bias.zero_()
+    small = build_model(target)
+    small.load_state_dict(shallow_state(source, model.state_dict(), target), strict=True)
+    assert float(small.up[0].weight.abs().max()) == 0.0
+    x = torch.randn(1, source.in_channels, 16, 24)
+    with torch.no_grad():
+        torch.testing.assert_close(small.eval()(x), model.eval()(x), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="not the first 2 levels"):
+        shallow_state(source, model.state_dict(), target.replace(convs=(2, 2)))
+
+
+def test_shipped_compact_drops_to_compact4_and_compact3():
+    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
+    from foam_warp.denoise.narrow import shallow_state
+
+    model = build_model_from_checkpoint("default")
+    for preset in ("compact4", "compact3"):
+        target = network_config("unet", preset, temporal=model.config.temporal)
+        build_model(target).load_state_dict(shallow_state(model.config, model.state_dict(), target), strict=True)

@@ -47,7 +47,7 @@ from foam_warp.denoise.checkpoint import (CheckpointError, check_architecture, c
                                           load_checkpoint, load_state, save_checkpoint)
 from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config, temporal_state,
                                      normalize_maps, residual_loss, residual_target)
-from foam_warp.denoise.narrow import narrow_state
+from foam_warp.denoise.narrow import narrow_state, shallow_state
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
@@ -208,11 +208,14 @@ def train(args: argparse.Namespace) -> dict:
 
 
 def _narrowed(path, config, state: dict, preset: str):
-    """A U-Net checkpoint's config and weights as the narrower ``preset``'s (narrow.py), keeping its
-    normalisation and temporal input."""
+    """A U-Net checkpoint's config and weights as the narrower or shallower ``preset``'s
+    (narrow.py), keeping its normalisation and temporal input."""
     fields = network_config("unet", preset)
     try:
-        target = config.replace(preset=preset, channels=fields.channels, decoder_channels=fields.decoder_channels)
+        target = config.replace(preset=preset, channels=fields.channels, convs=fields.convs,
+                                decoder_channels=fields.decoder_channels, decoder_convs=fields.decoder_convs)
+        if target.levels < config.levels:
+            return target, shallow_state(config, state, target)
         return target, narrow_state(config, state, target)
     except ValueError as e:
         raise CheckpointError(path, f"cannot start a {preset} network from its {config.preset} weights: {e}") from None

@@ -69,7 +69,7 @@ from torch import nn
 from .fused import fuse_for_cuda
 
 ARCHS = ("unet", "dncnn")
-PRESETS = ("paper", "compact", "compact_half", "slim", "slimmer", "small", "fast")
+PRESETS = ("paper", "compact", "compact4", "compact3", "compact_half", "slim", "slimmer", "small", "fast")
 
 _PRESET_FIELDS = {
     ("unet", "paper"): dict(kernel=5, channels=(64, 128, 256, 512, 512), convs=(2, 2, 3, 3, 4),
@@ -78,6 +78,10 @@ _PRESET_FIELDS = {
                               decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2)),
     ("unet", "compact_half"): dict(kernel=5, channels=(64, 128, 128, 128, 128), convs=(2, 2, 3, 3, 4),
                                    decoder_channels=64, decoder_convs=(4, 4, 4, 2, 2), unshuffle=2),
+    ("unet", "compact4"): dict(kernel=5, channels=(64, 128, 128, 128), convs=(2, 2, 3, 3),
+                               decoder_channels=64, decoder_convs=(4, 4, 2, 2)),
+    ("unet", "compact3"): dict(kernel=5, channels=(64, 128, 128), convs=(2, 2, 3),
+                               decoder_channels=64, decoder_convs=(4, 2, 2)),
     ("unet", "slim"): dict(kernel=5, channels=(32, 128, 128, 128, 128), convs=(2, 2, 3, 3, 4),
                            decoder_channels=(64, 64, 64, 64, 32), decoder_convs=(4, 4, 4, 2, 2)),
     ("unet", "slimmer"): dict(kernel=5, channels=(32, 64, 128, 128, 128), convs=(2, 2, 3, 3, 4),

@@ -1,4 +1,5 @@
-"""A trained U-Net's weights as the start of a narrower one (issue 14, point 2: a faster preset).
+"""A trained U-Net's weights as the start of a narrower or shallower one (issue 14, point 2: a
+faster preset).
 
 ``narrow_state(source, state, target)`` maps the weights of a ``unet`` of config ``source`` onto
 one of config ``target`` with the same topology (levels, convolutions per stage, kernel, inputs)
@@ -12,6 +13,13 @@ the next up-convolution or the head) then read the kept channels at the same off
 Where a source group's dropped channels are never read, the narrower network computes exactly
 what the source computed (tests/test_denoise_narrow.py); otherwise it starts close to it, and a
 fine-tune (``training.train --init SOURCE --preset NARROWER``) recovers the rest.
+
+``shallow_state(source, state, target)`` maps them onto a U-Net of the source's first L levels
+(presets ``compact4``, ``compact3``): the encoder stages and decoder levels kept are copied; the
+deepest kept level's up-convolution, which now reads the pooled encoder features instead of the
+dropped levels' decoder output, starts at zero, so the network starts as the source with the
+dropped levels' contribution removed. The denoising the adaptive filter teaches is local (a few
+nodes), which the kept levels see at full resolution.
 """
 from __future__ import annotations
 
@@ -110,4 +118,33 @@ def narrow_state(source: NetworkConfig, state: dict, target: NetworkConfig) -> d
         out[f"{layer.name}.weight"] = wt.index_select(in_dim, torch.cat(idx)).contiguous()
         if bias is not None:
             out[f"{layer.name}.bias"] = bias.contiguous()
+    return out
+
+
+def shallow_state(source: NetworkConfig, state: dict, target: NetworkConfig) -> dict:
+    """The state dict of ``target``, the source's first levels (module docstring)."""
+    if source.arch != "unet" or target.arch != "unet":
+        raise ValueError("dropping levels maps a unet onto a unet")
+    L, S = target.levels, source.levels
+    same = ("kernel", "temporal", "unshuffle")
+    diff = [f for f in same if getattr(source, f) != getattr(target, f)]
+    if (diff or not 1 <= L < S or target.channels != source.channels[:L] or target.convs != source.convs[:L]
+            or target.decoder_convs != source.decoder_convs[S - L:]
+            or target.decoder_channels != source.decoder_channels[S - L:]):
+        raise ValueError(f"{target.preset} is not the first {L} levels of {source.preset}"
+                         + (f" ({', '.join(diff)} differ)" if diff else ""))
+    out = {}
+    for name, v in state.items():
+        part, index, rest = (name.split(".", 2) + ["", ""])[:3]
+        if part == "encoder" and int(index) >= L:
+            continue
+        if part in ("decoder", "up"):
+            d = int(index) - (S - L)
+            if d < 0:
+                continue
+            name = f"{part}.{d}.{rest}"
+            if part == "up" and d == 0:  # reads the pooled encoder features now: starts at zero
+                c_in = target.channels[-1]
+                v = v.new_zeros((c_in, *v.shape[1:]) if v.dim() == 4 else v.shape)
+        out[name] = v.float()
     return out
