@@ -4,9 +4,9 @@ The call is what the simulation pays per frame: normalisation, the network, de-n
 and the writes into D*, Z*, reading and writing Warp arrays zero-copy. The maps are synthetic
 (a covered blob with noisy D and Z, about 60% coverage); the weights are the untrained network's
 (the time does not depend on their values). Target: 400x300 under 1 ms on an H100 for the shipped
-preset (issue 14; the shipped weights are ``compact``; ``compact_half``, the same network at half
-resolution, has 3.6 times fewer operations; ``--compile MODE`` adds compiled networks, ``--profile``
-the kernels of one call).
+preset (issue 14; the shipped weights are ``compact3``, ``compact``'s first three levels;
+``compact_half``, ``compact`` at half resolution, has 3.6 times fewer operations; ``--compile
+MODE`` adds compiled networks, ``--profile`` the kernels of one call).
 
 On CUDA each repetition is timed by CUDA events on Warp's stream (the denoiser runs its captured
 graph there); on the CPU by the host clock around a synchronisation. Results in milliseconds:
@@ -287,7 +287,7 @@ def run_all(device, H: int = 300, W: int = 400, repeat: int = 50, compile_mode: 
 
     device = wp.get_device(device)
     out = [bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True)
-           for p in ("fast", "small", "compact_half", "compact")]
+           for p in ("fast", "small", "compact_half", "slim", "slimmer", "compact3", "compact4", "compact")]
     for p in ("fast", "compact_half") if compile_mode else ():
         out.append(bench_network(device, p, H, W, repeat=repeat if device.is_cuda else 3, temporal=True,
                                  compile_mode=compile_mode))

@@ -318,7 +318,7 @@ def build_cases(suite: str, device) -> list[Case]:
             {"foam": n, "res": p.foam_res}, axis="particles", x=n)
 
     shipped_preset, shipped_temporal = shipped_denoiser() if p.denoise else (None, False)
-    for preset in p.denoise:
+    for preset in dict.fromkeys([*p.denoise, *([shipped_preset] if p.denoise else [])]):  # + the shipped one
         yard = CUDA_YARDSTICKS["unet"] if cuda and preset == "paper" and p.map == (400, 300) else None
         shipped = preset == shipped_preset
         temporal = shipped and shipped_temporal

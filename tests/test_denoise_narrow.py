@@ -52,12 +52,10 @@ def test_live_channels_are_kept_before_dead_ones():
     torch.testing.assert_close(narrow["stem.weight"], model.stem.weight.detach()[[1, 3, 4, 6]])
 
 
-def test_shipped_compact_narrows_to_the_slim_presets():
-    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
-
-    model = build_model_from_checkpoint("default")
+def test_compact_narrows_to_the_slim_presets():
+    model = build_model(network_config("unet", "compact", temporal=True))
     for preset in ("slim", "slimmer"):
-        target = network_config("unet", preset, temporal=model.config.temporal)
+        target = network_config("unet", preset, temporal=True)
         build_model(target).load_state_dict(narrow_state(model.config, model.state_dict(), target), strict=True)
 
 
@@ -94,11 +92,11 @@ def test_shallow_state_is_the_source_without_its_deepest_levels():
         shallow_state(source, model.state_dict(), target.replace(convs=(2, 2)))
 
 
-def test_shipped_compact_drops_to_compact4_and_compact3():
-    from foam_warp.denoise.checkpoint import build_model_from_checkpoint
+def test_compact_drops_to_compact4_and_compact3():
+    """The shipped compact3 weights came so from the temporal compact network (issue 14)."""
     from foam_warp.denoise.narrow import shallow_state
 
-    model = build_model_from_checkpoint("default")
+    model = build_model(network_config("unet", "compact", temporal=True))
     for preset in ("compact4", "compact3"):
-        target = network_config("unet", preset, temporal=model.config.temporal)
+        target = network_config("unet", preset, temporal=True)
         build_model(target).load_state_dict(shallow_state(model.config, model.state_dict(), target), strict=True)

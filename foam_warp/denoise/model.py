@@ -16,10 +16,14 @@ Architecture (``arch="unet"``, preset ``paper``), for an input of H x W nodes:
 
 Presets: ``paper`` (above, 51.6M parameters: 206 MB in float32, 103 MB in float16), ``compact``
 (the paper's topology with encoder channels capped at 128: 7.5M parameters, 15 MB in float16),
-``compact_half`` (``compact`` on the half-resolution map, see below: 3.6 times fewer operations),
-``small`` (3 levels, 32 channels, 1.2M parameters) and ``fast`` (4 levels of 3x3 convolutions,
-32 to 96 channels, 0.4M parameters, 0.74 ms a 400x300 map on an H100 against compact's 1.56 ms).
-The shipped weights are ``compact``.
+``compact4`` and ``compact3`` (``compact``'s first 4 or 3 levels: the encoder down to 1/16 or
+1/8; 5.2M and 3.4M parameters), ``compact_half`` (``compact`` on the half-resolution map, see
+below: 3.6 times fewer operations), ``slim`` and ``slimmer`` (``compact`` with a 32-channel
+full-resolution level, and ``slimmer`` 64 channels at half resolution), ``small`` (3 levels, 32
+channels, 1.2M parameters) and ``fast`` (4 levels of 3x3 convolutions, 32 to 96 channels, 0.4M
+parameters). The shipped weights are ``compact3`` (0.95 ms a 400x300 map on an H100 in the
+loop, against ``compact``'s 1.21 ms; narrow.py makes the smaller presets' start from trained
+``compact`` weights).
 
 Half resolution (``unshuffle=2``, preset ``compact_half``): the paper's network takes a map of half
 the size (below). Here the map is pixel-unshuffled instead of downsampled: each 2x2 block of
@@ -39,8 +43,10 @@ previous maps need no reprojection; on the first frame of a run, after a camera 
 Deviations from the paper: the paper feeds a half-size map and upsamples once more (ConvNet r6)
 to the full map; here the network runs at the map's own resolution, so r6 is dropped. The head
 predicts 2 channels (D, Z), not 3: the mask is an input only and is never changed. The first
-convolution (the stem) always runs in float32, also under autocast or in a bf16 inference copy:
-depth noise is ~1e-3 of the normalised depth range, below bf16's resolution.
+convolution (the stem) always runs as precisely as float32, also under autocast or in a bf16
+inference copy (there as fused.SplitStemReLU): depth noise is ~1e-3 of the normalised depth
+range, below bf16's resolution. The shipped ``compact3`` has 3 of the paper's 5 levels: removing
+the two coarsest (encoder stages at 1/8 and 1/16) left the validation loss as it was (issue 14).
 
 Normalisation (the contract between training and inference, constants stored in the
 checkpoint's config):
