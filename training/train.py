@@ -214,6 +214,9 @@ def _narrowed(path, config, state: dict, preset: str):
     try:
         target = config.replace(preset=preset, channels=fields.channels, convs=fields.convs,
                                 decoder_channels=fields.decoder_channels, decoder_convs=fields.decoder_convs)
+        if target.levels > config.levels:
+            raise ValueError(f"it has {target.levels} levels, the checkpoint {config.levels}: a network starts only "
+                             "from the weights of one with as many levels or more")
         if target.levels < config.levels:
             return target, shallow_state(config, state, target)
         return target, narrow_state(config, state, target)
