@@ -127,6 +127,25 @@ def profile_network(device, preset: str = "fast", H: int = 300, W: int = 400, dt
                     for i in order[:top]]}
 
 
+def cuda_event_times(fn, warmup: int, repeat: int) -> list[float]:
+    """Milliseconds of ``repeat`` calls of ``fn`` after ``warmup``, each timed by CUDA events on
+    torch's current stream (torch only: runs where Warp is not installed)."""
+    import torch
+
+    for _ in range(warmup):
+        fn()
+    torch.cuda.synchronize()
+    times = []
+    for _ in range(repeat):
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        start.record()
+        fn()
+        end.record()
+        end.synchronize()
+        times.append(start.elapsed_time(end))
+    return times
+
+
 def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400, dtype: str = "bf16",
                 arch: str = "unet", graph: bool = True, warmup: int = 10, repeat: int = 50, fuse: bool = True) -> dict:
     """The denoiser's work (normalise, network, de-normalise, write) on torch tensors, no Warp.
@@ -163,22 +182,15 @@ def bench_model(device="cuda", preset: str = "paper", H: int = 300, W: int = 400
         with torch.cuda.graph(g, stream=side):
             run()
         fn = g.replay
-    for _ in range(warmup):
-        fn()
-    times = []
     if cuda:
-        torch.cuda.synchronize(dev)
-        for _ in range(repeat):
-            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-            start.record()
-            fn()
-            end.record()
-            end.synchronize()
-            times.append(start.elapsed_time(end))
+        times = cuda_event_times(fn, warmup, repeat)
         name = torch.cuda.get_device_name(dev)
     else:
         import time
 
+        for _ in range(warmup):
+            fn()
+        times = []
         for _ in range(repeat):
             t0 = time.perf_counter()
             fn()

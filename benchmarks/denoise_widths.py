@@ -14,7 +14,7 @@ import argparse
 import json
 import statistics
 
-from .denoise_cases import profile_network, synthetic_maps
+from .denoise_cases import cuda_event_times, profile_network, synthetic_maps
 
 # name: (arch, preset, overrides of the preset's fields); every variant is temporal
 VARIANTS = {
@@ -31,19 +31,7 @@ VARIANTS = {
 
 
 def _cuda_times(fn, warmup: int, repeat: int) -> dict:
-    import torch
-
-    for _ in range(warmup):
-        fn()
-    torch.cuda.synchronize()
-    times = []
-    for _ in range(repeat):
-        a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        a.record()
-        fn()
-        b.record()
-        b.synchronize()
-        times.append(a.elapsed_time(b))
+    times = cuda_event_times(fn, warmup, repeat)
     return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times)}
 
 
