@@ -100,3 +100,16 @@ def test_compact_drops_to_compact4_and_compact3():
     for preset in ("compact4", "compact3"):
         target = network_config("unet", preset, temporal=True)
         build_model(target).load_state_dict(shallow_state(model.config, model.state_dict(), target), strict=True)
+
+
+def test_preset_state_picks_dropping_or_narrowing_and_keeps_the_normalisation():
+    from foam_warp.denoise.narrow import preset_state
+
+    source = network_config("unet", "compact", temporal=True, d_scale=0.7)
+    state = build_model(source).state_dict()
+    for preset in ("compact3", "slim"):
+        config, narrow = preset_state(source, state, preset)
+        assert config.preset == preset and config.temporal and config.d_scale == 0.7
+        build_model(config).load_state_dict(narrow, strict=True)
+    with pytest.raises(ValueError, match="levels"):
+        preset_state(network_config("unet", "compact3"), {}, "compact")

@@ -47,7 +47,7 @@ from foam_warp.denoise.checkpoint import (CheckpointError, check_architecture, c
                                           load_checkpoint, load_state, save_checkpoint)
 from foam_warp.denoise.model import (ARCHS, PRESETS, build_model, count_parameters, network_config, temporal_state,
                                      normalize_maps, residual_loss, residual_target)
-from foam_warp.denoise.narrow import narrow_state, shallow_state
+from foam_warp.denoise.narrow import preset_state
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
@@ -207,23 +207,6 @@ def train(args: argparse.Namespace) -> dict:
         ctx.close()
 
 
-def _narrowed(path, config, state: dict, preset: str):
-    """A U-Net checkpoint's config and weights as the narrower or shallower ``preset``'s
-    (narrow.py), keeping its normalisation and temporal input."""
-    fields = network_config("unet", preset)
-    try:
-        target = config.replace(preset=preset, channels=fields.channels, convs=fields.convs,
-                                decoder_channels=fields.decoder_channels, decoder_convs=fields.decoder_convs)
-        if target.levels > config.levels:
-            raise ValueError(f"it has {target.levels} levels, the checkpoint {config.levels}: a network starts only "
-                             "from the weights of one with as many levels or more")
-        if target.levels < config.levels:
-            return target, shallow_state(config, state, target)
-        return target, narrow_state(config, state, target)
-    except ValueError as e:
-        raise CheckpointError(path, f"cannot start a {preset} network from its {config.preset} weights: {e}") from None
-
-
 def _train(args, ctx: _Dist) -> dict:
     out = Path(args.out)
     device = ctx.device
@@ -248,8 +231,12 @@ def _train(args, ctx: _Dist) -> dict:
         init = load_checkpoint(args.init)
         config = config_from_checkpoint(args.init, init)
         init_state = {k: v.float() for k, v in init["model"].items()}
-        if args.preset is not None and args.preset != config.preset and config.arch == "unet" == (args.arch or "unet"):
-            config, init_state = _narrowed(args.init, config, init_state, args.preset)
+        if args.preset not in (None, config.preset) and config.arch == "unet" and args.arch in (None, "unet"):
+            try:  # a smaller U-Net from these weights (narrow.py)
+                config, init_state = preset_state(config, init_state, args.preset)
+            except ValueError as e:
+                raise CheckpointError(args.init, f"cannot start a {args.preset} network from its {config.preset} "
+                                                 f"weights: {e}") from None
         check_architecture(args.init, config, args.arch, args.preset)
         if args.temporal and not config.temporal:
             config, init_state = temporal_state(config, init_state)

@@ -309,7 +309,7 @@ def count_parameters(model: nn.Module) -> int:
 
 def prepare_inference(model: ResidualNet, device, dtype: torch.dtype = torch.float32,
                       channels_last: bool = False, fuse: bool = True) -> ResidualNet:
-    """An eval-mode copy of ``model`` on ``device`` with its body in ``dtype`` (stem kept fp32).
+    """An eval-mode copy of ``model`` on ``device`` with its body in ``dtype`` (stem as precise as fp32).
 
     Batch norms (DnCNN) are folded into their convolutions first, so a bf16 copy has no bf16
     batch-norm statistics. On CUDA (and ``fuse``) the copy's convolution + ReLU pairs and 2x2

@@ -12,7 +12,8 @@ the next up-convolution or the head) then read the kept channels at the same off
 
 Where a source group's dropped channels are never read, the narrower network computes exactly
 what the source computed (tests/test_denoise_narrow.py); otherwise it starts close to it, and a
-fine-tune (``training.train --init SOURCE --preset NARROWER``) recovers the rest.
+fine-tune (``training.train --init SOURCE --preset NARROWER``, through ``preset_state``) recovers
+the rest.
 
 ``shallow_state(source, state, target)`` maps them onto a U-Net of the source's first L levels
 (presets ``compact4``, ``compact3``): the encoder stages and decoder levels kept are copied; the
@@ -27,7 +28,7 @@ import dataclasses
 
 import torch
 
-from .model import NetworkConfig
+from .model import NetworkConfig, network_config
 
 
 @dataclasses.dataclass
@@ -148,3 +149,18 @@ def shallow_state(source: NetworkConfig, state: dict, target: NetworkConfig) -> 
                 v = v.new_zeros((c_in, *v.shape[1:]) if v.dim() == 4 else v.shape)
         out[name] = v.float()
     return out
+
+
+def preset_state(config: NetworkConfig, state: dict, preset: str) -> tuple[NetworkConfig, dict]:
+    """A trained U-Net's config and weights as those of the smaller ``preset`` (its first levels:
+    shallow_state, or narrower widths: narrow_state), keeping the normalisation and temporal
+    input. ValueError if ``preset`` is not such a network (more levels, wider, another topology)."""
+    fields = network_config("unet", preset)
+    target = config.replace(preset=preset, channels=fields.channels, convs=fields.convs,
+                            decoder_channels=fields.decoder_channels, decoder_convs=fields.decoder_convs)
+    if target.levels > config.levels:
+        raise ValueError(f"it has {target.levels} levels, the checkpoint {config.levels}: a network starts only "
+                         "from the weights of one with as many levels or more")
+    if target.levels < config.levels:
+        return target, shallow_state(config, state, target)
+    return target, narrow_state(config, state, target)

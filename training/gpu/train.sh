@@ -24,7 +24,7 @@ if [ -n "$SMALL" ]; then DEV=cpu; MINUTES=0.3; COMMON=(--batch 2 --patch 32 --lr
 # the evaluation's DnCNN is then DNCNN (default training/report/dncnn.pt, the long-trained baseline).
 # VARIANTS="name=checkpoint ...": more networks in the evaluation (for example the shipped weights).
 # INIT=checkpoint / DNCNN_INIT=checkpoint: the temporal runs / the DnCNN run start from these weights (fine-tuning;
-# their preset must be PRESET's); a resume ignores them.
+# their preset must be PRESET's, or a smaller U-Net preset made from them, see foam_warp/denoise/narrow.py); a resume ignores them.
 # LR, DNCNN_LR, LR_EVERY: the learning rates (temporal runs, DnCNN) and the steps per x0.8 decay. EVAL_TIMEOUT: seconds per scene;
 # BENCH_ARGS: more arguments of the closing benchmark BENCH (default benchmarks.denoise_cases; for example
 # --compile default --profile; BENCH=benchmarks.denoise_widths times the presets' widths).
