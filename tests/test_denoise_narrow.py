@@ -52,13 +52,6 @@ def test_live_channels_are_kept_before_dead_ones():
     torch.testing.assert_close(narrow["stem.weight"], model.stem.weight.detach()[[1, 3, 4, 6]])
 
 
-def test_compact_narrows_to_the_slim_presets():
-    model = build_model(network_config("unet", "compact", temporal=True))
-    for preset in ("slim", "slimmer"):
-        target = network_config("unet", preset, temporal=True)
-        build_model(target).load_state_dict(narrow_state(model.config, model.state_dict(), target), strict=True)
-
-
 def test_topology_changes_and_widening_are_refused():
     source = network_config("unet", "compact", **SOURCE)
     with pytest.raises(ValueError, match="convs"):
@@ -92,22 +85,13 @@ def test_shallow_state_is_the_source_without_its_deepest_levels():
         shallow_state(source, model.state_dict(), target.replace(convs=(2, 2)))
 
 
-def test_compact_drops_to_compact4_and_compact3():
-    """The shipped compact3 weights came so from the temporal compact network (issue 14)."""
-    from foam_warp.denoise.narrow import shallow_state
-
-    model = build_model(network_config("unet", "compact", temporal=True))
-    for preset in ("compact4", "compact3"):
-        target = network_config("unet", preset, temporal=True)
-        build_model(target).load_state_dict(shallow_state(model.config, model.state_dict(), target), strict=True)
-
-
 def test_preset_state_picks_dropping_or_narrowing_and_keeps_the_normalisation():
+    """compact narrows to every smaller preset (the shipped compact3 came so from the temporal compact)."""
     from foam_warp.denoise.narrow import preset_state
 
     source = network_config("unet", "compact", temporal=True, d_scale=0.7)
     state = build_model(source).state_dict()
-    for preset in ("compact3", "slim"):
+    for preset in ("compact4", "compact3", "slim", "slimmer"):
         config, narrow = preset_state(source, state, preset)
         assert config.preset == preset and config.temporal and config.d_scale == 0.7
         build_model(config).load_state_dict(narrow, strict=True)
