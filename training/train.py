@@ -32,13 +32,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
 import torch
-import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
@@ -51,6 +49,7 @@ from foam_warp.denoise.narrow import preset_state
 from foam_warp.io.atomic import atomic_output_path, atomic_write_text
 from foam_warp.scene.errors import UserError
 from training.dataset import MapStore, PatchDataset, estimate_normalization, split_frames
+from training.distributed import DistContext
 from training.temporal_loss import flat_since, window_loss
 
 
@@ -104,41 +103,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-class _Dist:
-    """World size, rank and device of this process (torchrun's environment variables)."""
-
-    def __init__(self, device_arg: str):
-        self.world = int(os.environ.get("WORLD_SIZE", "1"))
-        self.rank = int(os.environ.get("RANK", "0"))
-        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        want_cuda = device_arg.startswith("cuda") or (device_arg == "auto" and torch.cuda.is_available())
-        if want_cuda:
-            index = self.local_rank if self.world > 1 or ":" not in device_arg else int(device_arg.split(":")[1])
-            self.device = torch.device("cuda", index)
-            torch.cuda.set_device(self.device)
-        else:
-            self.device = torch.device("cpu")
-        if self.world > 1:
-            dist.init_process_group(backend="nccl" if want_cuda else "gloo")
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-    def barrier(self) -> None:
-        if self.world > 1:
-            dist.barrier()
-
-    def all_sum(self, t: torch.Tensor) -> torch.Tensor:
-        if self.world > 1:
-            dist.all_reduce(t, op=dist.ReduceOp.SUM)
-        return t
-
-    def close(self) -> None:
-        if self.world > 1 and dist.is_initialized():
-            dist.destroy_process_group()
-
-
 def _batch_loss(model, config, batch, device, amp: bool, temporal_weight: float = 0.0):
     """The loss of a batch: (mean loss, sum of squared errors, number of terms); Eq 7 on single
     frames, the window loss of training/temporal_loss.py for a temporal network."""
@@ -157,7 +121,7 @@ def _batch_loss(model, config, batch, device, amp: bool, temporal_weight: float 
     return loss, loss.detach() * count.clamp_min(1.0), count
 
 
-def _validate(model, config, loader, ctx: _Dist, amp: bool, temporal_weight: float = 0.0) -> float:
+def _validate(model, config, loader, ctx: DistContext, amp: bool, temporal_weight: float = 0.0) -> float:
     model.eval()
     acc = torch.zeros(2, dtype=torch.float64, device=ctx.device)
     with torch.no_grad():
@@ -200,14 +164,14 @@ def _write_json(path: Path, data) -> None:
 
 def train(args: argparse.Namespace) -> dict:
     """Run (or resume) one training; returns the metrics written to OUT/metrics.json (rank 0)."""
-    ctx = _Dist(args.device)
+    ctx = DistContext(args.device)
     try:
         return _train(args, ctx)
     finally:
         ctx.close()
 
 
-def _train(args, ctx: _Dist) -> dict:
+def _train(args, ctx: DistContext) -> dict:
     out = Path(args.out)
     device = ctx.device
     amp = args.amp == "on" or (args.amp == "auto" and device.type == "cuda")
