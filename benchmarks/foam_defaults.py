@@ -13,6 +13,9 @@ runs, with every ``foam`` key at its default (FoamConfig):
 - ``above_32`` / ``above_64``: the dam break at grid 32 and 64 seen from straight above (no wall
   between the camera and the water, no grazing view of its top): the grid spread of the
   free-surface emission apart from the scene camera's view (reported, no target);
+- ``drop_pool`` / ``drop_sphere`` (benchmarks/scenes/): a 20 cm block dropped 44 cm into a pool
+  and 24 cm onto a sphere: no foam before the water strikes (``first_foam_s`` against
+  ``contact_s``, the free-fall time to contact);
 - ``emitter_wall``: scenes/rotating_emitter.yaml at 48 cells (adaptive filter), whose jet runs
   down a side wall: at most 5% of the foam of any case in a wall's plane (within 1e-3 dx of it, where
   a clamp to the wall would leave foam; kernels/foam_advect.py reflects it instead).
@@ -36,6 +39,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SECONDS = 0.6
 DAM = ROOT / "scenes" / "dam_break.yaml"
 TANK = ROOT / "scenes" / "tank_rest.yaml"
+DROPS = ROOT / "benchmarks" / "scenes"
+CONTACT_S = {"drop_pool": (2 * 0.44 / 9.81) ** 0.5, "drop_sphere": (2 * 0.24 / 9.81) ** 0.5}
+"""Free-fall time from release to contact: the block's bottom falls 0.44 m to the pool, 0.24 m to the sphere."""
 SLOSH = [
     "fluid.blocks=[{shape: box, lower: [0, 0, 0], upper: [0.5, 0.3, 0.5]},"
     " {shape: box, lower: [0, 0.3, 0], upper: [0.25, 0.32, 0.5]}]",
@@ -56,16 +62,18 @@ def run_case(path: Path, overrides: list[str], device: str, seconds: float = SEC
     scene = load_scene(path, overrides + ["foam.enabled=true", f"time.frames={frames}"])
     sim = Simulation(scene, path, device=device, write_outputs=False)
     t0 = time.perf_counter()
-    peak, max_speed, record = 0, 0.0, None
+    peak, max_speed, record, first = 0, 0.0, None, None
     for record in sim.frames():
         peak = max(peak, record["foam"]["foam_count"])
+        if first is None and record["foam"]["foam_emitted_total"] > 0:
+            first = record["frame"] / scene.time.fps
         n = record["particles"]
         v = sim.solver.water.particle_v.numpy()[:n]
         max_speed = max(max_speed, float(np.linalg.norm(v, axis=1).max()) if n else 0.0)
     return {
         "water": int(record["particles"]), "peak_foam": int(peak), "on_wall": on_wall(sim),
         "emitted": int(record["foam"]["foam_emitted_total"]), "dropped": int(record["foam"]["foam_dropped_total"]),
-        "max_speed": max_speed, "frames": frames, "seconds": frames / scene.time.fps,
+        "max_speed": max_speed, "first_foam_s": first, "frames": frames, "seconds": frames / scene.time.fps,
         "max_particles": int(scene.foam.max_particles), "wall_s": time.perf_counter() - t0,
     }
 
@@ -98,6 +106,8 @@ CASES = {
     "emitter_wall": (ROOT / "scenes" / "rotating_emitter.yaml", ["domain.resolution=48", "denoiser.kind=adaptive"]),
     "above_32": (DAM, ABOVE),
     "above_64": (DAM, ABOVE + ["domain.resolution=64"]),
+    "drop_pool": (DROPS / "drop_pool.yaml", []),
+    "drop_sphere": (DROPS / "drop_sphere.yaml", []),
 }
 """name -> (scene, overrides); ``dam_break`` is grid 32, 30 fps, screen 200x150."""
 HELDOUT = tuple(sorted(p.stem for p in (ROOT / "training" / "heldout").glob("*.yaml")))
@@ -138,6 +148,10 @@ def checks(r: dict) -> list[dict]:
     for scene in HELDOUT:
         s = spread([r[f"{scene}_{n}"]["emitted"] for n in HELDOUT_GRIDS])
         out.append((f"held-out {scene}, grid 40/60/80: spread of foam emitted", s, "(reported)", True))
+    for name, contact in CONTACT_S.items():
+        first = r[name]["first_foam_s"]
+        out.append((f"{name}: first foam (s) after contact at {contact:.3f} s", -1.0 if first is None else first,
+                    f">= {contact - 1 / 30:.3f}", first is not None and first >= contact - 1 / 30))
     worst = max(r, key=lambda k: r[k]["on_wall"])
     out.append((f"foam in a wall's plane, largest share ({worst})", r[worst]["on_wall"], "<= 5%",
                 r[worst]["on_wall"] <= 0.05))

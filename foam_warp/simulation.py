@@ -69,7 +69,7 @@ class Simulation:
         from .foam.water import FoamWater
 
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
-                                    self.solver.scratch, self.device, with_fields=self.foam is not None)
+                                    self.solver.forces, self.solver.scratch, self.device, with_fields=self.foam is not None)
 
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
@@ -109,7 +109,7 @@ class Simulation:
         """The maps from the water and, with foam, the emission of the ``elapsed`` s since the
         last one (``key``: the emission's random streams)."""
         water = self.solver.water
-        self.foam_water.update_dv(water.particle_count, self.step_dt)
+        self.foam_water.update_dv(water, self.step_dt)
         with self.clock("splat"):
             self.screen.project(water.particle_x, self.foam_water.dv, water.particle_count)
         with self.clock("denoise"):

@@ -6,15 +6,28 @@ positions and velocities cannot give is the velocity change of each particle ove
 stored per particle as an acceleration (m/s^2, ``accelerations`` on the water PointInstancer):
 
     a_p = dv_p / dt_step                (dv_p: the step's velocity change summed over its substeps)
-    d_p = |a_p| dt_step                 (the paper's d = |v(t + dt) - v(t)|, m/s, read by the splat)
+    b_p = g + sum of vortex fields at x_p   (the body forces: what water in free flight feels)
+    d_p = min(|a_p|, |a_p - b_p|) dt_step   (m/s, read by the splat as D)
 
-Both runs compute d_p from the same float32 a_p, the one written to the cache.
+The paper's d is |v(t + dt) - v(t)|, i.e. |a_p| dt, which a free-falling sheet drives to g: at
+the default ramp it foams in mid-air, before it lands. d_p is ours (docs/foam.md): the
+acceleration by which a parcel departs from both states in which water does not break, resting
+on its support (a = 0: water at rest, or in steady straight flow) and flying free (a = b: free
+fall, a ballistic jet, water swirling in a vortex field without touching anything). Both hold
+only away from impacts, so d_p is zero in free fall and at rest and large where falling water is
+stopped, where a solid strikes it, and where a crest plunges into the water below. In supported
+water it is |a_p| (|a_p - b_p| is about g there), the paper's quantity.
+
+Both runs compute d_p from the same float32 a_p, the one written to the cache, and the scene's
+body forces.
 
 ``interval_clock`` sets the foam stage's float32 clock to the end of step ``end_step - back``,
 ``float32(float64(end_step - back) * dt_step)``, from a device step index, so the foam interval's
 device work replays as one CUDA graph (foam_warp/simulation.py) although its clock changes.
 """
 import warp as wp
+
+from .forces import body_acceleration
 
 wp.set_module_options({"enable_backward": False})
 
@@ -30,11 +43,22 @@ def accelerations_kernel(
 
 @wp.kernel
 def speed_change_kernel(
-    accel: wp.array[wp.vec3], count: wp.array[wp.int32], dt: float, dv: wp.array[float]
+    accel: wp.array[wp.vec3],
+    x: wp.array[wp.vec3],
+    count: wp.array[wp.int32],
+    dt: float,
+    gravity: wp.vec3,
+    vortex_center: wp.array[wp.vec3],
+    vortex_axis: wp.array[wp.vec3],
+    vortex_strength: wp.array[float],
+    vortex_softening: wp.array[float],
+    dv: wp.array[float],
 ):
     p = wp.tid()
     if p < count[0]:
-        dv[p] = wp.length(accel[p]) * dt
+        a = accel[p]
+        b = body_acceleration(x[p], gravity, vortex_center, vortex_axis, vortex_strength, vortex_softening)
+        dv[p] = wp.min(wp.length(a), wp.length(a - b)) * dt
 
 
 @wp.kernel
@@ -56,9 +80,12 @@ def accelerations(dv_sum, count, dt: float, accel) -> None:
               outputs=[accel], device=accel.device)
 
 
-def speed_change(accel, count, dt: float, dv) -> None:
-    """``dv = |accel| dt`` (m/s) for the live particles ``[0, count[0])``."""
+def speed_change(accel, x, count, dt: float, forces, dv) -> None:
+    """``dv = min(|a|, |a - b(x)|) dt`` (m/s) for the live particles ``[0, count[0])``; ``forces``
+    (foam_warp/sim/forces.py BodyForces) gives the body acceleration b."""
     if dv.shape[0] == 0:
         return
-    wp.launch(speed_change_kernel, dim=dv.shape[0], inputs=[accel, count, float(dt)], outputs=[dv],
-              device=dv.device)
+    wp.launch(speed_change_kernel, dim=dv.shape[0],
+              inputs=[accel, x, count, float(dt), wp.vec3(*forces.gravity), forces.vortex_center,
+                      forces.vortex_axis, forces.vortex_strength, forces.vortex_softening],
+              outputs=[dv], device=dv.device)

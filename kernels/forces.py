@@ -20,6 +20,22 @@ def vortex_acceleration(x: wp.vec3, center: wp.vec3, axis: wp.vec3, strength: fl
     return strength * wp.cross(axis, r) / (q * q)
 
 
+@wp.func
+def body_acceleration(
+    x: wp.vec3,
+    gravity: wp.vec3,
+    vortex_center: wp.array[wp.vec3],
+    vortex_axis: wp.array[wp.vec3],
+    vortex_strength: wp.array[float],
+    vortex_softening: wp.array[float],
+):
+    """Gravity plus every vortex field at ``x`` (m/s^2): the acceleration of water in free flight."""
+    a = gravity
+    for n in range(vortex_center.shape[0]):
+        a += vortex_acceleration(x, vortex_center[n], vortex_axis[n], vortex_strength[n], vortex_softening[n])
+    return a
+
+
 @wp.kernel
 def add_body_forces_kernel(
     lower: wp.vec3,
@@ -36,9 +52,7 @@ def add_body_forces_kernel(
 ):
     i, j, k = wp.tid()
     x = lower + dx * (wp.vec3(float(i), float(j), float(k)) + offset)
-    a = gravity
-    for n in range(vortex_center.shape[0]):
-        a += vortex_acceleration(x, vortex_center[n], vortex_axis[n], vortex_strength[n], vortex_softening[n])
+    a = body_acceleration(x, gravity, vortex_center, vortex_axis, vortex_strength, vortex_softening)
     face[i, j, k] = face[i, j, k] + dt[0] * a[component]
 
 

@@ -24,6 +24,7 @@ from foam_warp.sim.transfer import extrapolate_faces, mark_cells, particles_to_g
 class FoamWater:
     """Rebuilt grid fields and the per-particle accelerations, for ``capacity`` water particles.
 
+    ``forces`` (BodyForces) are the scene's body forces, which the maps' D discounts.
     ``fields`` (GridState: face_u/v/w in m/s, cell_type; allocated only ``with_fields``, i.e. with
     foam) is what FoamSystem advects and emits with; ``accelerations`` ((capacity,) vec3, m/s^2) what the cache stores; ``dv`` ((capacity,)
     float, m/s) what the splat reads as D; ``end_step`` ((1,) int32) the index of the interval's
@@ -36,9 +37,10 @@ class FoamWater:
     them: every one is rewritten from the water and ``end_step`` before it is read).
     """
 
-    def __init__(self, grid, capacity: int, solids, scratch, device, with_fields: bool):
+    def __init__(self, grid, capacity: int, solids, forces, scratch, device, with_fields: bool):
         self.grid = grid
         self.solids = solids
+        self.forces = forces
         self.device = wp.get_device(device)
         self.fields = GridState.allocate(grid, self.device) if with_fields else None
         self._scratch = scratch
@@ -51,9 +53,11 @@ class FoamWater:
         """From the solver's velocity change over its last step (a full run)."""
         foam_water.accelerations(dv_sum, count, step_dt, self.accelerations)
 
-    def update_dv(self, count, step_dt: float) -> None:
-        """``dv`` (the maps' D) from ``accelerations`` for the live particles ``[0, count[0])``."""
-        foam_water.speed_change(self.accelerations, count, step_dt, self.dv)
+    def update_dv(self, water, step_dt: float) -> None:
+        """``dv`` (the maps' D: the acceleration other than free flight, kernels/foam_water.py) from
+        ``accelerations`` and the positions of ``water``'s live particles."""
+        foam_water.speed_change(self.accelerations, water.particle_x, water.particle_count, step_dt, self.forces,
+                                self.dv)
 
     def set_clock(self, back: int, step_dt: float) -> None:
         """``clock`` to the end of step ``end_step - back`` (on the device)."""

@@ -1,0 +1,16 @@
+# A 20 cm block of water dropped onto a sphere of radius 8 cm: free fall for 0.22 s, then the
+# block splits over the sphere. Foam-physics check: no foam before the water touches the sphere.
+version: 1
+name: drop_sphere
+seed: 0
+time: {dt: 0.0166666667, fps: 30, frames: 14, cfl: 3.0}
+domain: {lower: [0, 0, 0], upper: [0.6, 0.8, 0.6], resolution: 32}
+fluid:
+  particles_per_cell: 8
+  blocks: [{shape: box, lower: [0.2, 0.48, 0.2], upper: [0.4, 0.68, 0.4]}]
+solids: [{name: ball, shape: sphere, center: [0.3, 0.16, 0.3], radius: 0.08}]
+camera: {position: [0.3, 0.5, 2.0], look_at: [0.3, 0.35, 0.3], up: [0, 1, 0], fov_deg: 40, near: 0.05, far: 20}
+screen: {resolution: [200, 150], spacing: 2.0}
+foam: {enabled: true}
+denoiser: {kind: adaptive}
+output: {dir: out/drop_sphere, usd: false}
