@@ -222,8 +222,9 @@ def _load_backend():
 
 
 def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device: str, overrides: list[str],
-               frames: int | None, repeats: int = 20, log=print) -> MethodResult:
-    """Simulate one scene with one method and measure it (see the module docstring)."""
+               frames: int | None, repeats: int = 20, log=print, on_frame=None) -> MethodResult:
+    """Simulate one scene with one method and measure it (see the module docstring).
+    ``on_frame(sim, record)``, when given, is called after each frame's measurements."""
     import warp as wp
 
     load_scene, Simulation = _load_backend()
@@ -249,6 +250,8 @@ def run_method(scene_path: str, method: str, checkpoints: dict[str, str], device
         result.add_frame(D_star, Z_star, target[0].numpy(), target[1].numpy(), M)
         if i == n_frames // 2:
             result.sample = {"frame": i + 1, "raw_D": maps.accel.numpy().copy(), "D_star": D_star, "M": M}
+        if on_frame is not None:
+            on_frame(sim, record)
     result.flicker_series, result.flicker_var = fl.series, fl.variance
     maps = sim.screen.maps
     if is_network_method(method):
