@@ -99,12 +99,15 @@ class Previews:
 
 
 def frame_cost(sim, records) -> dict:
-    """Outputs-off frame time (median wall ms after WARMUP) and each stage's share of the frame."""
+    """Outputs-off frame time (median wall ms after WARMUP; ``_first``: over the frames the USD run
+covers, to compare like with like) and each stage's share of the frame."""
     walls = [r["wall_ms"] for r in records[WARMUP:]] or [r["wall_ms"] for r in records]
     totals = dict(sim.clock.total_ms)
     stages = sum(totals.values()) or 1.0
     foam = sum(v for k, v in totals.items() if k not in ("flip_step", "write_submit"))
-    return {"ms_per_frame": statistics.median(walls), "steps_per_frame": sim.steps_per_frame,
+    first = [r["wall_ms"] for r in records[WARMUP:COST_FRAMES]] or walls
+    return {"ms_per_frame": statistics.median(walls), "ms_per_frame_first": statistics.median(first),
+            "steps_per_frame": sim.steps_per_frame,
             "foam_share": foam / stages, "denoise_share": totals.get("denoise", 0.0) / stages,
             "stage_ms_per_frame": {k: v / max(len(records), 1) for k, v in totals.items()}}
 

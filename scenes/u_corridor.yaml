@@ -1,5 +1,8 @@
 # The paper's U-shaped corridor (Figs 16, 22B): a dam break and a nozzle send water along one leg of
 # a U-shaped channel (a triangle mesh), around the bend and back along the other leg.
+# Departure from the defaults (docs/paper.md): foam.rate 8e6. The paper gives this scene no count;
+# its other scenes hold 0.3-1.3 foam particles per water particle at their peak, and at the default
+# 1e6 the network run peaked at 0.078 (72,500 for 935k water), so the rate is 8 times the default.
 version: 1
 name: u_corridor
 seed: 0
@@ -18,6 +21,6 @@ emitters:
      start: 0.0, stop: 3.0}
 camera: {position: [0.55, 1.2, 1.5], look_at: [0.55, 0.05, 0.3], up: [0, 1, 0], fov_deg: 45, near: 0.05, far: 20}
 screen: {resolution: [400, 300], spacing: 2.0, particle_radius: null, filter: {alpha: 12.0, eta: 0.05, max_size: 15}}
-foam: {enabled: true}
+foam: {enabled: true, rate: 8.0e6}
 denoiser: {kind: network, checkpoint: default}
 output: {dir: out/u_corridor, usd: true}
