@@ -173,6 +173,11 @@ def plot(results: dict, folder: Path) -> list[Path]:
         for key, style in (("foam_max", "--"), ("foam_avg", ":")):
             if key in ref:
                 ax.axhline(ref[key], color="grey", ls=style, lw=0.8, label=f"paper {key.split('_')[1]}")
+        if "foam_max_range" in ref:
+            ax.axhspan(*ref["foam_max_range"], color="grey", alpha=0.15, label="paper (Table 3)")
+        if "foam_per_water" in ref and r["water"]:
+            ax.axhspan(*(f * r["water"] for f in ref["foam_per_water"]), color="grey", alpha=0.15,
+                       label="0.3-1.3 per water particle")
         ax.set_title(f"{name} ({r['water'] or 0:,} water)", fontsize=9)
         ax.set_xlabel("frame")
         ax.set_ylabel("foam particles")
@@ -203,6 +208,47 @@ def plot(results: dict, folder: Path) -> list[Path]:
     return paths
 
 
+def _n(v) -> str:
+    return "" if v is None else f"{v:,.0f}"
+
+
+def markdown(results: dict, device: str) -> str:
+    """Table 4 beside ours, Fig 25's flicker, the checks and the frame cost, as markdown."""
+    methods = [m for m in METHODS if any(m in r["methods"] for r in results.values())]
+    lines = [f"# The paper's scenes on {device} (benchmarks/paper.py)", "",
+             "| scene | water | frames | paper max | paper avg | " + " | ".join(f"{m} max | {m} avg" for m in methods) + " |",
+             "|---|---:|---:|---:|---:|" + "---:|---:|" * len(methods)]
+    for name, r in results.items():
+        ref = PAPER[name]
+        pmax = _n(ref.get("foam_max")) or ("{:,.1f}-{:,.1f}M".format(*(v / 1e6 for v in ref["foam_max_range"]))
+                                          if "foam_max_range" in ref else "{}-{} x water".format(*ref["foam_per_water"]))
+        cells = " | ".join(f"{_n(r['methods'][m]['foam_max'])} | {_n(r['methods'][m]['foam_avg'])}"
+                           if m in r["methods"] else " | " for m in methods)
+        lines.append(f"| {name} | {_n(r['water'])} | {r['frames']} | {pmax} | {_n(ref.get('foam_avg'))} | {cells} |")
+    lines += ["", "Fig 25's flicker: variance of (D*_i - D*_{i+1}) / dt at the last frame pair (pooled over the run)", "",
+              "| scene | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    for name, r in results.items():
+        cells = " | ".join(f"{r['methods'][m]['flicker_var']:.4g} ({r['methods'][m]['flicker_var_pooled']:.4g})"
+                           if m in r["methods"] else "" for m in methods)
+        lines.append(f"| {name} | {cells} |")
+    checks = [c for r in results.values() for c in r.get("checks", [])]
+    if checks:
+        lines += ["", "| check (network) | value | within | pass |", "|---|---:|---|---|"]
+        lines += [f"| {c['check']} | {c['value']:,.3g} | {c['target'][0]:,.3g} .. {c['target'][1]:,.3g} | "
+                  f"{'yes' if c['pass'] else 'NO'} |" for c in checks]
+    costs = {n: r["cost"] for n, r in results.items() if "cost" in r}
+    if costs:
+        lines += ["", f"Frame cost with the network (outputs off: median over the frames after the first {WARMUP}; "
+                  f"frames {WARMUP + 1}-{COST_FRAMES} beside the USD-on run of {COST_FRAMES} frames)", "",
+                  "| scene | ms a frame, outputs off | same frames | USD on | USD MB a frame | foam's share | network's share |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for n, c in costs.items():
+            u = c.get("usd_on", {})
+            lines.append(f"| {n} | {c['ms_per_frame']:.1f} | {c['ms_per_frame_first']:.1f} | {u.get('ms_per_frame', math.nan):.1f} "
+                         f"| {u.get('mb_per_frame', math.nan):.1f} | {c['foam_share']:.1%} | {c['denoise_share']:.1%} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.paper", description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda:0")
@@ -230,6 +276,9 @@ def main(argv=None) -> int:
             log(f"{c['check']}: {c['value']:,.3g} in [{c['target'][0]:,.3g}, {c['target'][1]:,.3g}]: "
                 f"{'yes' if c['pass'] else 'NO'}")
     plot(results, folder)
+    from foam_warp.io.atomic import atomic_write_text
+
+    atomic_write_text(out.with_suffix(".md"), markdown(results, f"{args.device} ({wp.get_device(args.device).name})"))
     print(out)
     return 0
 
