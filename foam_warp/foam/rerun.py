@@ -16,15 +16,25 @@ sections of the resolved scene differ, see ``water_sections``), a different fram
 frames than the cache's root names, ``foam.every_step`` (a re-run emits once per frame), writing
 into the cache's own folder, and (in foam_warp/run.py) ``--resume``. A re-run writes no
 checkpoints: its state is the cache's water, which a checkpoint could not resume.
+
+A damaged cache ends cleanly too: its ``run.json`` is read defensively, and its root stage and
+every frame layer the re-run needs are opened before anything runs (a damaged one is refused,
+exit code 2, naming the file). A frame whose water cannot be read when its turn comes (a value
+USD cannot decode, arrays of the wrong shape or not finite, more particles than the scene holds)
+stops the run with :class:`CacheFrameError`: one line naming the file, exit code 1, the frames
+before written, as when writing a frame fails.
 """
 from __future__ import annotations
 
+import math
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 
+from foam_warp.io.writer import WriterError
 from foam_warp.scene.errors import UserError
 from foam_warp.simulation import Simulation
 
@@ -33,11 +43,39 @@ WATER_SECTIONS = ("domain", "fluid", "pressure", "solids", "emitters", "forces")
 is left out: in a re-run it only draws the foam."""
 
 
+class CacheFrameError(WriterError):
+    """A frame of the water cache that cannot be read when the re-run reaches it: ``str()`` is
+    ``<file>: --water-from frame N: <reason>``. Reported like a failed write (one line, exit
+    code 1, the frames before stay written)."""
+
+
 def water_sections(resolved: dict) -> dict:
     """The part of a resolved scene (``Scene.resolved_dict()``) that decides the water."""
     out = {k: resolved.get(k) for k in WATER_SECTIONS}
-    out["time"] = {k: resolved.get("time", {}).get(k) for k in ("dt", "cfl")}
+    time = resolved.get("time")
+    out["time"] = {k: time.get(k) if isinstance(time, dict) else None for k in ("dt", "cfl")}
     return out
+
+
+class ClipFrames(Mapping):
+    """Frame -> layer path of a value-clip template (``./frames/####.usdc``) from ``start`` to
+    ``end`` by ``stride``, computed on demand (a damaged root may name any range)."""
+
+    def __init__(self, folder: Path, template: str, start: int, end: int, stride: int):
+        pad = re.search(r"#+", template)
+        self._folder, self._head, self._tail = folder, template[:pad.start()], template[pad.end():]
+        self._digits, self._range = len(pad.group()), range(start, end + 1, stride)
+
+    def __getitem__(self, frame: int) -> Path:
+        if frame not in self._range:
+            raise KeyError(frame)
+        return self._folder / f"{self._head}{frame:0{self._digits}d}{self._tail}"
+
+    def __iter__(self):
+        return iter(self._range)
+
+    def __len__(self) -> int:
+        return len(self._range)
 
 
 class WaterCache:
@@ -53,45 +91,64 @@ class WaterCache:
         if not manifest.is_file():
             raise UserError(f"--water-from: {self.folder} has no {RUN_JSON} (not a foam_warp output folder)")
         self.run = read_manifest(manifest)
-        if self.run is None or not isinstance(self.run.get("scene"), dict):
-            raise UserError(f"--water-from: {manifest} is not a foam_warp run manifest")
-        self.resolved = self.run["scene"]
+        if self.run is None:
+            raise UserError(f"{manifest}: --water-from: not a foam_warp run manifest")
+        self.resolved = self.run.get("scene")
+        if not isinstance(self.resolved, dict):
+            raise UserError(f"{manifest}: scene: is {type(self.resolved).__name__}, not a mapping "
+                            "(--water-from reads the cache's scene from it)")
+        self.name = self.resolved.get("name")
+        if not isinstance(self.name, str) or not self.name or "/" in self.name or self.name in (".", ".."):
+            raise UserError(f"{manifest}: scene.name: {self.name!r} is not a scene name (--water-from reads "
+                            "the cache's root stage <name>.usda)")
         self.frames = self._clip_frames()
         self._water = WATER
 
-    def _clip_frames(self) -> dict[int, Path]:
-        """Frame -> layer of every frame the cache's root names (``foam_warp.io.usd``: a template
+    def _clip_frames(self) -> ClipFrames:
+        """The frames the cache's root names (``foam_warp.io.usd``: a template
         ``./frames/####.usdc`` from templateStartTime to templateEndTime)."""
-        from pxr import Sdf
+        from foam_warp.io.usd_layer import WORLD, LayerReadError, read_layer
 
-        from foam_warp.io.usd_layer import WORLD
-
-        root = self.folder / f"{self.resolved.get('name')}.usda"
-        layer = Sdf.Layer.FindOrOpen(str(root)) if root.is_file() else None
-        if layer is None:
-            raise UserError(f"--water-from: {self.folder} has no readable USD root {root.name} (was output.usd off?)")
+        root = self.folder / f"{self.name}.usda"
+        if not root.is_file():
+            raise UserError(f"--water-from: {self.folder} has no USD root {root.name} (was output.usd off?)")
+        try:
+            layer = read_layer(root)
+        except LayerReadError as e:
+            raise UserError(f"{root}: --water-from root stage: {e.reason}") from None
         world = layer.GetPrimAtPath(WORLD)
-        clips = world.GetInfo("clips").get("default") if world is not None and world.HasInfo("clips") else None
-        if not clips or "templateAssetPath" not in clips:
-            raise UserError(f"--water-from: {root} names no frames (the run wrote none)")
-        template = str(clips["templateAssetPath"])
-        start, end = int(clips["templateStartTime"]), int(clips["templateEndTime"])
-        stride = max(1, int(clips.get("templateStride", 1)))
-        pad = re.search(r"#+", template)
-        if pad is None:
-            raise UserError(f"--water-from: {root}: clip template {template!r} has no frame number")
-        return {f: (self.folder / (template[:pad.start()] + f"{f:0{len(pad.group())}d}" + template[pad.end():]))
-                for f in range(start, end + 1, stride)}
+        clips = world.GetInfo("clips") if world is not None and world.HasInfo("clips") else None
+        clips = clips.get("default") if isinstance(clips, dict) else None
+        if not isinstance(clips, dict) or "templateAssetPath" not in clips:
+            raise UserError(f"{root}: --water-from root stage: names no frames (the run wrote none)")
+        template = clips["templateAssetPath"]
+        template = str(getattr(template, "path", template))
+        times = {}
+        for key, default in (("templateStartTime", None), ("templateEndTime", None), ("templateStride", 1)):
+            value = clips.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value != int(value):
+                raise UserError(f"{root}: clips.default.{key}: {value!r} is not a whole number of frames")
+            times[key] = int(value)
+        if times["templateStride"] < 1:
+            raise UserError(f"{root}: clips.default.templateStride: {times['templateStride']} must be >= 1")
+        if re.search(r"#+", template) is None:
+            raise UserError(f"{root}: clips.default.templateAssetPath: {template!r} has no frame number")
+        return ClipFrames(self.folder, template, times["templateStartTime"], times["templateEndTime"],
+                          times["templateStride"])
 
     def check(self, scene, out_dir) -> None:
-        """Refuses a scene this cache cannot stand in for (module docstring)."""
+        """Refuses a scene this cache cannot stand in for (module docstring), and a cache whose
+        root or frame layers USD cannot open."""
+        from foam_warp.io.manifest import summary_value
+
         where = f"--water-from {self.folder}"
         if Path(out_dir).resolve() == self.folder.resolve():
             raise UserError(f"output.dir: {out_dir} is the cache being read ({where}); pass --out to write elsewhere")
         if scene.foam.every_step:
             raise UserError(f"foam.every_step: a re-run from a water cache emits once per frame ({where}); "
                             "set foam.every_step=false")
-        cached_fps = self.resolved.get("time", {}).get("fps")
+        cached_fps = summary_value(self.resolved, "time.fps", (int, float))
         if cached_fps != scene.time.fps:
             raise UserError(f"time.fps: the scene runs at {scene.time.fps} fps, the water cache at {cached_fps} ({where})")
         ours, theirs = water_sections(scene.resolved_dict()), water_sections(self.resolved)
@@ -101,49 +158,71 @@ class WaterCache:
         if differ:
             raise UserError(f"{where}: the cache was made from a different scene: " + "; ".join(differ[:6])
                             + (" ..." if len(differ) > 6 else ""))
-        missing = [f for f in range(1, scene.time.frames + 1) if f not in self.frames or not self.frames[f].is_file()]
-        if missing:
-            last = max((f for f in self.frames if f < missing[0]), default=0)
+        missing = next((f for f in range(1, scene.time.frames + 1)
+                        if f not in self.frames or not self.frames[f].is_file()), None)
+        if missing is not None:   # every frame before it is in the cache
             raise UserError(f"time.frames: {scene.time.frames} frames asked, the cache in {self.folder} lacks frame "
-                            f"{missing[0]} (it ends at frame {last}: pass --frames {last} or fewer)")
-        if self._sample(1, "accelerations") is None:
-            raise UserError(f"{where}: the cache has no water accelerations ({self._frame_path(1)}, "
+                            f"{missing} (it ends at frame {missing - 1}: pass --frames {missing - 1} or fewer)")
+        from foam_warp.io.usd_layer import LayerReadError, query_sample, read_layer
+
+        for frame in range(1, scene.time.frames + 1):
+            try:
+                layer = read_layer(self.frames[frame])
+                if frame == 1:
+                    accelerations = query_sample(layer, self._water.AppendProperty("accelerations"), 1.0)
+            except LayerReadError as e:
+                raise UserError(f"{self.frames[frame]}: --water-from frame {frame}: {e.reason}") from None
+        if accelerations is None:
+            raise UserError(f"{where}: the cache has no water accelerations ({self.frames[1]}, "
                             f"{self._water}.accelerations): re-run the water with this version of foam_warp")
 
-    def _frame_path(self, frame: int) -> Path:
-        return self.frames[frame]
-
-    def _sample(self, frame: int, attr: str):
-        from pxr import Sdf
-
-        layer = Sdf.Layer.FindOrOpen(str(self._frame_path(frame)))
-        if layer is None:
-            raise UserError(f"--water-from: {self._frame_path(frame)} cannot be read as USD")
-        return layer.QueryTimeSample(self._water.AppendProperty(attr), float(frame))
-
     def load(self, frame: int, water, accelerations) -> None:
-        """Frame ``frame``'s water into ``water`` (WaterState) and ``accelerations`` ((capacity,) vec3)."""
-        arrays = {}
-        for attr in ("positions", "velocities", "accelerations", "ids"):
-            value = self._sample(frame, attr)
-            if value is None:
-                raise UserError(f"--water-from: {self._frame_path(frame)} has no {self._water}.{attr}")
-            arrays[attr] = np.asarray(value)
+        """Frame ``frame``'s water into ``water`` (WaterState) and ``accelerations`` ((capacity,) vec3);
+        CacheFrameError when it cannot be read (module docstring)."""
+        from foam_warp.io.usd_layer import LayerReadError
+
+        path = self.frames[frame]
+        try:
+            arrays = self._read_water(frame, water.capacity)
+        except LayerReadError as e:
+            raise CacheFrameError(f"{path}: --water-from frame {frame}: {e.reason}") from None
+        except ValueError as e:
+            raise CacheFrameError(f"{path}: --water-from frame {frame}: {e}") from None
         n = len(arrays["ids"])
-        for key in ("positions", "velocities", "accelerations"):
-            if arrays[key].shape != (n, 3):
-                raise UserError(f"--water-from: {self._frame_path(frame)}: {self._water}.{key} holds "
-                                f"{len(arrays[key])} values for {n} ids")
-        if n > water.capacity:
-            raise UserError(f"--water-from: frame {frame} holds {n} water particles, above this scene's capacity "
-                            f"{water.capacity}")
         device = water.particle_x.device
         for dst, key, dtype in ((water.particle_x, "positions", wp.vec3), (water.particle_v, "velocities", wp.vec3),
                                 (accelerations, "accelerations", wp.vec3), (water.particle_id, "ids", wp.int64)):
             if n:
-                src = np.ascontiguousarray(arrays[key], dtype=np.float32 if dtype is wp.vec3 else np.int64)
-                wp.copy(dst, wp.array(src, dtype=dtype, device=device), count=n)
+                wp.copy(dst, wp.array(arrays[key], dtype=dtype, device=device), count=n)
         water.particle_count.fill_(n)
+
+    def _read_water(self, frame: int, capacity: int) -> dict[str, np.ndarray]:
+        """The water arrays of frame ``frame``, checked (ValueError saying what is wrong; LayerReadError
+        when USD cannot read them)."""
+        from foam_warp.io.usd_layer import query_sample, read_layer
+
+        layer, arrays = read_layer(self.frames[frame]), {}
+        for attr in ("ids", "positions", "velocities", "accelerations"):
+            value = query_sample(layer, self._water.AppendProperty(attr), float(frame))
+            if value is None:
+                raise ValueError(f"{self._water}.{attr}: missing")
+            a = np.asarray(value)
+            name = f"{self._water}.{attr}"
+            if attr == "ids":
+                if a.ndim != 1 or (a.size and a.dtype.kind not in "iu"):
+                    raise ValueError(f"{name}: expected a list of integers, got shape {a.shape} {a.dtype}")
+                if len(a) > capacity:
+                    raise ValueError(f"{name}: {len(a)} water particles, above this scene's capacity {capacity}")
+                arrays[attr] = np.ascontiguousarray(a, dtype=np.int64)
+                continue
+            n = len(arrays["ids"])
+            if a.shape != (n, 3) or (n and a.dtype.kind != "f"):
+                raise ValueError(f"{name}: expected {n} vectors (one per id), got shape {a.shape} {a.dtype}")
+            a = np.ascontiguousarray(a, dtype=np.float32)
+            if n and not (np.isfinite(a.min()) and np.isfinite(a.max())):
+                raise ValueError(f"{name}: {int(np.count_nonzero(~np.isfinite(a).all(axis=1)))} of {n} are not finite")
+            arrays[attr] = a
+        return arrays
 
 
 class WaterFromCache(Simulation):

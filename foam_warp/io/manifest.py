@@ -9,6 +9,12 @@ torn last line, which :func:`read_records` skips (the frame it described is not 
 Values are made plain JSON here: numpy scalars and arrays become numbers and lists, paths
 strings, and non-finite floats (a diverged residual) the strings ``"NaN"``, ``"Infinity"`` and
 ``"-Infinity"``, since JSON has no literal for them.
+
+Both files are read defensively: another program or a careless edit may have changed them.
+:func:`summary_value` gives a ``run.json`` value only if it has the type expected, and
+:func:`read_records` checks every line (JSON, an object, its keys' types: ``RECORD_KEYS``),
+refusing a damaged file with one line that names it, the line and the reason (or leaving the
+damaged lines out, for a reader that only needs what it can get).
 """
 from __future__ import annotations
 
@@ -24,6 +30,7 @@ from importlib import metadata
 from pathlib import Path, PurePath
 from typing import Any
 
+from ..scene.errors import UserError
 from .atomic import atomic_write_json, atomic_write_text
 
 FORMAT = "foam_warp.run/2"
@@ -134,11 +141,34 @@ def read_manifest(path: str | Path) -> dict | None:
     else None (missing, unreadable, not JSON, another program's file)."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return None
     if not isinstance(doc, dict) or not str(doc.get("format", "")).startswith("foam_warp.run/"):
         return None
     return doc
+
+
+def summary_value(doc, key: str, kind, default=None):
+    """The value at the dotted ``key`` of a ``run.json`` document if it is a ``kind`` (a type or
+    a tuple of types; ``int`` excludes ``bool``), else ``default``: a missing key and a value of
+    the wrong type read alike."""
+    value = doc
+    for part in key.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return default
+        value = value[part]
+    if not isinstance(value, kind) or (isinstance(value, bool) and bool not in _types(kind)):
+        return default
+    return value
+
+
+def summary_strings(doc, key: str) -> list[str]:
+    """The strings of the list at ``key`` of a ``run.json`` document (none if it is not a list)."""
+    return [v for v in summary_value(doc, key, list, []) if isinstance(v, str)]
+
+
+def _types(kind) -> tuple:
+    return kind if isinstance(kind, tuple) else (kind,)
 
 
 def append_record(path: str | Path, record: dict) -> None:
@@ -150,22 +180,107 @@ def append_record(path: str | Path, record: dict) -> None:
         os.fsync(f.fileno())
 
 
-def read_records(path: str | Path) -> list[dict]:
-    """The records of ``path`` in order; a torn last line (a killed append) is left out."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        return []
-    lines = text.split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
-    elif lines:
-        lines.pop()          # no newline: the append was cut off
-    return [json.loads(line) for line in lines]
+_NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+RECORD_KEYS = {"frame": "count", "particles": "count", "pressure_iterations": "counts",
+               "pressure_residuals": "numbers", "pressure_failures": "count", "foam": "object"}
+"""The keys of a frame record that runs read back, by kind: ``count`` an integer >= 0, ``counts``
+a list of them, ``numbers`` a list of numbers (the non-finite ones as the strings of
+:func:`to_jsonable`, read back as floats), ``object`` a JSON object."""
+RESUME_KEYS = ("frame", "particles", "pressure_iterations", "pressure_residuals", "pressure_failures")
+"""The keys a resumed run reads from the records of the frames before its checkpoint."""
+
+
+def read_records(path: str | Path, strict: bool = True, required=("frame",)) -> list[dict]:
+    """The records of ``path`` in order; a torn last line (a killed append) is left out.
+
+    A line that is not a record (not UTF-8 or JSON, not an object, lacking a key of ``required``,
+    a key of :data:`RECORD_KEYS` of the wrong type, a frame past ``time.frames``' bound) raises
+    UserError naming the file, the line and the reason; with ``strict=False`` it is left out."""
+    return [record for _, record in _record_lines(path, strict, required)]
 
 
 def keep_records(path: str | Path, last_frame: int) -> list[dict]:
-    """Rewrites ``path`` atomically with the records of frames ``<= last_frame``; returns them."""
-    kept = [r for r in read_records(path) if int(r["frame"]) <= last_frame]
-    atomic_write_text(path, "".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
-    return kept
+    """Rewrites ``path`` atomically with the records of frames ``<= last_frame`` (their lines as
+    they were); returns them."""
+    kept = [(line, r) for line, r in _record_lines(path, True, ("frame",)) if r["frame"] <= last_frame]
+    atomic_write_text(path, "".join(line + "\n" for line, _ in kept))
+    return [r for _, r in kept]
+
+
+def _record_lines(path, strict: bool, required) -> list[tuple[str, dict]]:
+    """``(line, record)`` of every complete line of ``path`` (see :func:`read_records`)."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return []
+    except OSError as e:
+        if not strict:
+            return []
+        raise UserError(f"{path}: cannot be read ({e.strerror or e})") from None
+    lines = data.split(b"\n")
+    lines.pop()          # after the last newline: empty, or an append that was cut off
+    out = []
+    for number, raw in enumerate(lines, 1):
+        try:
+            line = raw.decode("utf-8")
+            record = _record(json.loads(line), required)
+        except (UnicodeDecodeError, ValueError, RecursionError) as e:
+            if strict:
+                reason = ("not UTF-8" if isinstance(e, UnicodeDecodeError) else
+                          "not JSON (nested too deeply)" if isinstance(e, RecursionError) else
+                          f"not JSON ({e.msg} at column {e.colno})" if isinstance(e, json.JSONDecodeError) else str(e))
+                raise UserError(f"{path}: line {number}: {reason}") from None
+            continue
+        out.append((line, record))
+    return out
+
+
+def _record(value, required) -> dict:
+    """``value`` as a frame record, or ValueError saying why it is not one."""
+    from ..scene.fields import MAX_FRAMES
+
+    if not isinstance(value, dict):
+        raise ValueError(f"a frame record is a JSON object, this line holds {_json_kind(value)}")
+    for key in required:
+        if key not in value:
+            raise ValueError(f"a frame record needs '{key}'")
+    record = dict(value)
+    for key, kind in RECORD_KEYS.items():
+        if key not in value:
+            continue
+        v = value[key]
+        if kind == "object":
+            ok = isinstance(v, dict)
+        elif kind == "count":
+            ok = _is_count(v)
+        else:
+            ok = isinstance(v, list) and all(_is_count(x) if kind == "counts" else _is_number(x) for x in v)
+        if not ok:
+            raise ValueError(f"'{key}' must be {_KIND_TEXT[kind]}, not {_json_kind(v)}")
+        if kind == "numbers":
+            record[key] = [_NON_FINITE.get(x, x) if isinstance(x, str) else x for x in v]
+    if "frame" in record and not 1 <= record["frame"] <= MAX_FRAMES:
+        raise ValueError(f"'frame' must lie in [1, {MAX_FRAMES}], not {record['frame']}")
+    return record
+
+
+_KIND_TEXT = {"object": "a JSON object", "count": "an integer >= 0", "counts": "a list of integers >= 0",
+              "numbers": "a list of numbers"}
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _is_number(v) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool)) or (isinstance(v, str) and v in _NON_FINITE)
+
+
+def _json_kind(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return json.dumps(v)
+    if isinstance(v, (int, float)):
+        return f"the number {v!r}"
+    if isinstance(v, str):
+        return f"the string {v[:40]!r}"
+    return "a list" if isinstance(v, list) else "an object"

@@ -9,19 +9,27 @@ files a killed writer of that run left in those folders. It never goes through a
 (a ``frames`` link pointing out of the folder is left alone with everything behind it), never
 removes anything else and refuses ``/`` and the home folder outright. A run refuses to start
 when one of its folders (``frames``, ``maps``, ``preview``, ``checkpoints``) is a link.
+
+The earlier run's ``run.json`` and ``frames.jsonl`` are read defensively
+(``foam_warp.io.manifest``): ``--overwrite`` removes what the readable parts name (a damaged
+``frames.jsonl`` or a value of the wrong type in ``run.json`` only leaves more files behind),
+while ``--resume``, which continues from them, refuses a run whose scene or records it cannot read.
 """
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 
 from ..scene.errors import UserError
 from .atomic import remove_stale_temps
-from .manifest import RECORDS, RUN_JSON, read_manifest, read_records, to_jsonable
+from .manifest import (RECORDS, RESUME_KEYS, RUN_JSON, read_manifest, read_records, summary_strings, summary_value,
+                       to_jsonable)
 
 RUN_FOLDERS = ("frames", "maps", "preview", "checkpoints")
 _MAX_REPORTED = 6
+_FRAME_PATTERN = re.compile(r"[^{}]*\{frame(:0?[1-9]?d)?\}[^{}]*")
 
 
 def earlier_run(out_dir: Path) -> dict | None:
@@ -60,7 +68,11 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
         if doc is None:
             raise UserError(f"output.dir: --resume: {out_dir} holds no earlier foam_warp run ({RUN_JSON}); "
                             "run without --resume to start one there")
-        changed = scene_changes(doc.get("scene", {}), to_jsonable(scene.resolved_dict()))
+        old_scene = doc.get("scene")
+        if not isinstance(old_scene, dict):
+            raise UserError(f"{out_dir / RUN_JSON}: scene: is {type(old_scene).__name__}, not a mapping, so --resume "
+                            "cannot tell the run's scene; run again with --overwrite to start over")
+        changed = scene_changes(old_scene, to_jsonable(scene.resolved_dict()))
         if changed:
             raise UserError(f"output.dir: --resume: the scene differs from the run in {out_dir}: "
                             + "; ".join(changed[:_MAX_REPORTED]) + (" ..." if len(changed) > _MAX_REPORTED else ""))
@@ -70,8 +82,8 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
                             "(output.checkpoint_every was 0, or no checkpoint was reached); run again with "
                             "--overwrite to start over")
         frame = max(checkpoints)
-        recorded = {int(r["frame"]) for r in read_records(out_dir / RECORDS)}
-        layers = "frames/{frame:04d}.usdc" in doc.get("outputs", {}).get("per_frame", [])
+        recorded = {r["frame"] for r in read_records(out_dir / RECORDS, required=RESUME_KEYS)}
+        layers = "frames/{frame:04d}.usdc" in summary_strings(doc, "outputs.per_frame")
         for f in range(1, frame + 1):
             if f not in recorded or (layers and not (out_dir / "frames" / f"{f:04d}.usdc").is_file()):
                 raise UserError(f"output.dir: --resume: frame {f} of {out_dir}, before its checkpoint of frame "
@@ -107,10 +119,13 @@ def scene_changes(old, new, prefix: str = "") -> list[str]:
 
 
 def run_frames(out_dir: Path, doc: dict) -> int:
-    """The last frame the run in ``out_dir`` planned or recorded."""
-    planned = int(doc.get("scene", {}).get("time", {}).get("frames", 0))
-    records = read_records(Path(out_dir) / RECORDS)
-    return max([planned] + [int(r["frame"]) for r in records])
+    """The last frame the run in ``out_dir`` planned or recorded (what of each can be read, up to
+    ``time.frames``' bound)."""
+    from ..scene.fields import MAX_FRAMES
+
+    planned = min(max(summary_value(doc, "scene.time.frames", int, 0), 0), MAX_FRAMES)
+    records = read_records(Path(out_dir) / RECORDS, strict=False)
+    return max([planned] + [r["frame"] for r in records])
 
 
 def remove_run_files(out_dir: Path, doc: dict, after_frame: int = 0, keep_usd_frames: bool = False) -> None:
@@ -118,10 +133,13 @@ def remove_run_files(out_dir: Path, doc: dict, after_frame: int = 0, keep_usd_fr
     (frame layers too unless ``keep_usd_frames``) and, when ``after_frame`` is 0, its run files,
     its writers' temporary files and the run's folders left empty."""
     out_dir = Path(out_dir)
-    outputs = doc.get("outputs", {})
-    patterns = [p for p in outputs.get("per_frame", []) if not (keep_usd_frames and p.endswith(".usdc"))]
+    patterns = [p for p in summary_strings(doc, "outputs.per_frame")
+                if _is_frame_pattern(p) and not (keep_usd_frames and p.endswith(".usdc"))]
     frames = run_frames(out_dir, doc)
-    files = [] if after_frame else [rel for rel in outputs.get("files", []) if rel != RUN_JSON]
+    listed = summary_strings(doc, "outputs.files")
+    # Every run writes its records: they go even when the list of its files is unreadable, so
+    # that the next run does not append to them.
+    files = [] if after_frame else [rel for rel in {*listed, RECORDS} if rel != RUN_JSON]
     # The stages first, so that nothing names the frames while they go; run.json last, so that an
     # --overwrite killed on the way still finds an earlier run to replace when it is run again.
     for rel in sorted(files, key=lambda rel: not rel.endswith(".usda")):
@@ -134,12 +152,18 @@ def remove_run_files(out_dir: Path, doc: dict, after_frame: int = 0, keep_usd_fr
     for folder in (out_dir, *(out_dir / f for f in RUN_FOLDERS)):
         if _real_dir(folder):
             remove_stale_temps(folder)
-    if RUN_JSON in outputs.get("files", []):
+    if RUN_JSON in listed:
         unlink_inside(out_dir, RUN_JSON)
     for f in RUN_FOLDERS:
         folder = out_dir / f
         if _real_dir(folder) and not any(folder.iterdir()):
             folder.rmdir()
+
+
+def _is_frame_pattern(pattern: str) -> bool:
+    """Whether ``pattern`` names a file per frame the way ``outputs.per_frame`` does: one
+    ``{frame:04d}`` field (or ``{frame}``, a width of at most 9), no other."""
+    return _FRAME_PATTERN.fullmatch(pattern) is not None
 
 
 def _real_dir(path: Path) -> bool:

@@ -6,6 +6,10 @@ accelerations for the water, scales for foam) and each solid's ``xformOp:transfo
 a picklable :class:`LayerSpec`, so it also runs in a worker process (``foam_warp.io.frame_output``
 writes large frames there: pxr holds the GIL while it builds and exports a layer).
 
+Reading a cache (a foam re-run, foam_warp/foam/rerun.py) goes through :func:`read_layer` and
+:func:`query_sample`, which turn USD's errors on a damaged file (``Tf.ErrorException``, whose
+text may not even decode) into :class:`LayerReadError` with a one-line reason.
+
 This module imports ``pxr`` and numpy only.
 """
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pxr import Gf, Sdf, Vt
+from pxr import Gf, Sdf, Tf, Vt
 
 from .atomic import atomic_output_path
 
@@ -41,6 +45,48 @@ _ATTR_TYPES = dict(WATER_ATTRS + FOAM_ATTRS + ((TRANSFORM_OP, _T.Matrix4d),))
 def frame_file_name(frame: int) -> str:
     """``frames/`` file name of a frame: its number zero-padded to 4 digits, ``.usdc``."""
     return f"{frame:04d}.usdc"
+
+
+class LayerReadError(Exception):
+    """A USD layer that cannot be read: ``str()`` is ``<path>: <reason>``."""
+
+    def __init__(self, path, reason: str):
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")
+
+
+def read_layer(path) -> Sdf.Layer:
+    """The USD layer at ``path``, opened for reading; LayerReadError when USD cannot read it."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(path))
+    except Tf.ErrorException as e:
+        raise LayerReadError(path, f"not a readable USD layer ({usd_reason(e)})") from None
+    if layer is None:
+        raise LayerReadError(path, "not a readable USD layer")
+    return layer
+
+
+def query_sample(layer: Sdf.Layer, attr: Sdf.Path, time: float):
+    """``layer``'s time sample of ``attr`` at ``time`` (None if it has none); LayerReadError when
+    the value cannot be read."""
+    try:
+        return layer.QueryTimeSample(attr, time)
+    except Tf.ErrorException as e:
+        raise LayerReadError(layer.realPath, f"{attr}: cannot be read ({usd_reason(e)})") from None
+
+
+def usd_reason(e: Tf.ErrorException) -> str:
+    """The first line of USD's first error in ``e``, at most 200 characters."""
+    for err in e.args:
+        try:
+            text = str(getattr(err, "commentary", "") or "")
+        except UnicodeDecodeError:    # USD quotes the bytes of the damaged file
+            return "its text is not UTF-8"
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        if lines:
+            return lines[0] if len(lines[0]) <= 200 else lines[0][:197] + "..."
+    return "USD reports an error"
 
 
 @dataclass(frozen=True)
