@@ -8,13 +8,17 @@
   corrupt, foreign or blocked checkpoint is an error naming that key);
 - ``kernel_cache_is_cold``: most of foam_warp's Warp modules have no compiled binary for the
   device in Warp's kernel cache, so the first steps will compile them (15-30 s); the run then
-  says so once, on stderr.
+  says so once, on stderr;
+- ``slow_run_warning``: the run would take longer than ``SLOW_RUN_S`` on its device (a
+  paper-scale scene on the CPU), estimated from its particles and steps; one warning with the
+  time a frame.
 """
 from __future__ import annotations
 
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from .io.atomic import temp_path
@@ -26,19 +30,58 @@ INSIDE_MARGIN = 48
 a run writes inside ``output.dir`` (``frames/.0001.tmp-<hex>.usdc``, ``maps/``, checkpoints)."""
 
 
+SECONDS_PER_PARTICLE_STEP = {"cpu": 2.5e-6, "cuda": 5e-9}
+"""Wall time of a frame over its water particles and steps, maps and foam included: on 2 CPU cores
+the dam break (64^3, 503k particles) and two_boxes (150^3, 1.6M particles) took 1.2-4 us, more on
+a coarse grid; on an H100 two_boxes at paper scale took 4.7 ns."""
+SLOW_RUN_S = 1800.0
+"""Estimated run time (s) above which the run warns before frame 1: half an hour."""
+
+
 def preflight(scene, scene_file) -> None:
     """The checks: the output path (before anything else looks at it), then the denoiser."""
     check_output_path(Path(scene.output.dir), scene.name, scene_file)
     check_denoiser(scene, scene_file)
 
 
-def announce(scene, device: str) -> None:
-    """The notices, on stderr, just before the simulation is built."""
+def announce(scene, device: str, frames: int | None = None) -> None:
+    """The notices, on stderr, just before the simulation is built (``frames``: those left to
+    simulate, None: the scene's; 0: a re-run of the foam alone, not estimated)."""
     if scene.denoiser.kind == "network" and device == "cpu":
         print("note: denoiser.kind network takes seconds per frame on the CPU; --set denoiser.kind=adaptive "
               "is the fast CPU choice", file=sys.stderr)
+    slow = slow_run_warning(scene, device, scene.time.frames if frames is None else frames)
+    if slow:
+        warnings.warn(slow, RuntimeWarning, stacklevel=2)
     if kernel_cache_is_cold(device):
         print("compiling kernels (first run only)...", file=sys.stderr, flush=True)
+
+
+def slow_run_warning(scene, device: str, frames: int) -> str | None:
+    """The warning for a run of ``frames`` frames estimated to take over ``SLOW_RUN_S`` on
+    ``device`` (``SECONDS_PER_PARTICLE_STEP`` x the scene's most particles x steps per frame), else None."""
+    from .device import estimate_particles
+    from .simulation import steps_per_frame
+
+    kind = "cuda" if device.startswith("cuda") else "cpu"
+    per_frame = SECONDS_PER_PARTICLE_STEP[kind] * estimate_particles(scene) * steps_per_frame(scene.time)
+    if per_frame * frames <= SLOW_RUN_S:
+        return None
+    advice = "use --device cuda or a smaller domain.resolution" if kind == "cpu" else \
+        "use a smaller domain.resolution or fewer frames"
+    return (f"about {_duration(per_frame)} a frame on {device}: {frames:,} frames would take about "
+            f"{_duration(per_frame * frames)}; {advice}")
+
+
+def _duration(seconds: float) -> str:
+    """``0.5 s``, ``20 s``, ``50 minutes``, ``3.2 hours``, ``12 days``."""
+    if seconds < 100:
+        return f"{seconds:.2g} s"
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} minutes"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.2g} hours"
+    return f"{seconds / 86400:,.0f} days"
 
 
 def check_output_path(out_dir: Path, scene_name: str, scene_file) -> None:

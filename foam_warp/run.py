@@ -3,7 +3,13 @@
 
 Loads and validates the scene, picks the device, refuses scenes that cannot fit in its
 memory and output folders it may not write into (``foam_warp.io.outdir``), then runs the
-simulation with a progress bar. Exit codes: 0 done; 1 writing an output failed (one line, the
+simulation with a progress bar (warnings print above it, one line each; ``--profile`` prints the
+per-stage table at the end). ``--resume`` and ``--water-from`` start from the earlier run's own
+resolved scene (its ``run.json``), so its ``--set`` and ``--frames`` need not be repeated: a
+resume takes all of it (``--frames N`` extends the run to N frames), a foam re-run the parts that
+decide the water and its frames (``foam.rerun.WATER_SECTIONS``, ``time``), the rest from SCENE;
+the options given apply on top. Warp's notice of a missing CUDA driver is shown only when
+``--device`` asks for CUDA. Exit codes: 0 done; 1 writing an output failed (one line, the
 frames written before stay valid); 2 a mistake in the input (``error:
 <message>``, one line); 3 the simulation blew up (one line naming the frame and the quantity;
 the cache ends at the frame before); 130 interrupted (Ctrl-C) and 143 terminated (SIGTERM),
@@ -13,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import warnings
@@ -39,7 +46,9 @@ def _on_sigterm(signum, frame):
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"warning: {message}", file=sys.stderr)
+    from tqdm import tqdm
+
+    tqdm.write(f"warning: {message}", file=sys.stderr)   # above the progress bar, if one is drawn
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,11 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an earlier run in the output folder (only the files it wrote)")
     parser.add_argument("--resume", action="store_true",
-                        help="continue the run in the output folder from its last checkpoint (same scene)")
+                        help="continue the run in the output folder from its last checkpoint, with its scene "
+                             "(run.json); with --frames N, up to frame N")
     parser.add_argument("--profile", action="store_true",
-                        help="synchronise the device around every stage for exact per-stage times in run.json (slower)")
+                        help="synchronise the device around every stage for exact per-stage times, printed at the "
+                             "end and in run.json (slower)")
     parser.add_argument("--water-from", metavar="DIR",
-                        help="re-run only the foam on the water of an earlier run's output folder (its USD cache)")
+                        help="re-run only the foam on the water of an earlier run's output folder (its USD cache; "
+                             "its water settings and frames unless given)")
     return parser
 
 
@@ -98,30 +110,35 @@ def _run(args) -> int:
     if args.out is not None:
         overrides.append((f"output.dir={json.dumps(args.out)}", "--out"))
     scene = load_scene(args.scene, overrides)
-    if args.water_from is not None and not scene.foam.enabled:
-        raise SceneError(args.scene, "foam.enabled", "is false, but --water-from re-runs only the foam; "
-                                                     "set foam.enabled: true (or run without --water-from)")
-
-    import warp as wp
-
-    wp.config.log_level = wp.LOG_WARNING
-    device = resolve_device(args.device)
-    check_memory_fit(scene, device, scene_file=args.scene)
-    out_dir = Path(scene.output.dir)
-    preflight(scene, args.scene)
     cache = None
     if args.water_from is not None:
         if args.resume:
             raise UserError("--resume: a foam re-run from a water cache (--water-from) cannot be resumed; "
                             "run it again with --overwrite")
+        if not scene.foam.enabled:
+            raise SceneError(args.scene, "foam.enabled", "is false, but --water-from re-runs only the foam; "
+                                                         "set foam.enabled: true (or run without --water-from)")
         from .foam.rerun import WaterCache
 
         cache = WaterCache(args.water_from)
-        cache.check(scene, out_dir)   # before prepare(): --overwrite must never reach the cache itself
-    from .io.outdir import prepare
+        scene = load_scene(args.scene, _cache_overrides(cache) + overrides)
+    elif args.resume:
+        scene = _resumed_scene(args.scene, scene, overrides)
 
-    resume_frame = prepare(scene, overwrite=args.overwrite, resume=args.resume)
-    announce(scene, device)
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    if args.device.strip().lower() == "auto":
+        _init_warp(args.device)   # resolve_device asks Warp for CUDA devices: Warp starts here
+    device = resolve_device(args.device)
+    check_memory_fit(scene, device, scene_file=args.scene)
+    out_dir = Path(scene.output.dir)
+    preflight(scene, args.scene)
+    if cache is not None:
+        cache.check(scene, out_dir)   # before prepare(): --overwrite must never reach the cache itself
+    resume_frame = _prepare(scene, args)
+    _init_warp(args.device)   # on the CPU, not before: a refused run leaves Warp's kernel cache alone
+    announce(scene, device, frames=0 if cache is not None else scene.time.frames - (resume_frame or 0))
 
     if cache is not None:
         from .foam.rerun import WaterFromCache
@@ -142,8 +159,95 @@ def _run(args) -> int:
             bar.update(1)
 
         sim.run(progress=progress)
+    if args.profile:
+        from .stage_clock import format_table
+
+        print(format_table(sim.stage_timings()))
     print(f"wrote {out_dir}")
     return 0
+
+
+def _as_overrides(sections: dict, option: str) -> list[tuple[str, str]]:
+    """``sections`` (top-level keys of a resolved scene) as overrides made by ``option``."""
+    return [(f"{key}={json.dumps(value)}", option) for key, value in sections.items()]
+
+
+def _resumed_scene(scene_file, scene, overrides):
+    """The scene of the run in ``scene.output.dir`` (its run.json) with ``overrides`` on top;
+    ``scene`` itself when there is no readable run there (``prepare`` then says why)."""
+    from .io.manifest import summary_value
+    from .io.outdir import earlier_run
+
+    out_dir = Path(scene.output.dir)
+    earlier = summary_value(earlier_run(out_dir), "scene", dict)
+    if earlier is None:
+        return scene
+    earlier = dict(earlier)
+    if isinstance(earlier.get("output"), dict):
+        earlier["output"] = {**earlier["output"], "dir": str(out_dir)}
+    return load_scene(scene_file, _as_overrides(earlier, "--resume") + overrides)
+
+
+def _cache_overrides(cache) -> list[tuple[str, str]]:
+    """What a foam re-run takes from the water cache's scene: the sections that decide the water
+    and ``time``, its frames cut to those the cache holds."""
+    from .foam.rerun import WATER_SECTIONS
+
+    sections = {k: cache.resolved[k] for k in (*WATER_SECTIONS, "time") if k in cache.resolved}
+    time = sections.get("time")
+    if isinstance(time, dict) and isinstance(time.get("frames"), int):
+        held = 0
+        while held < time["frames"] and (held + 1) in cache.frames and cache.frames[held + 1].is_file():
+            held += 1
+        sections["time"] = {**time, "frames": held or time["frames"]}
+    return _as_overrides(sections, "--water-from")
+
+
+def _prepare(scene, args) -> int | None:
+    """``io.outdir.prepare``, and for a resume the frame it restarts from, said on stderr. The run
+    may have planned fewer frames than ``scene`` (``--frames N`` extends it)."""
+    from .checkpoint import checkpoint_path
+    from .io.manifest import summary_value
+    from .io.outdir import earlier_run, prepare
+
+    if not args.resume:
+        return prepare(scene, overwrite=args.overwrite, resume=False)
+    out_dir = Path(scene.output.dir)
+    planned = summary_value(earlier_run(out_dir), "scene.time.frames", int)
+    compared = scene
+    if planned is not None and planned != scene.time.frames:   # compared as the run was planned
+        compared = scene.model_copy(update={"time": scene.time.model_copy(update={"frames": planned})})
+    frame = prepare(compared, overwrite=args.overwrite, resume=True)
+    if scene.time.frames <= frame:
+        raise UserError(f"time.frames: --resume: the run in {out_dir} is checkpointed at frame {frame} and "
+                        f"time.frames is {scene.time.frames}, so nothing is left to simulate; pass --frames N "
+                        f"above {frame} to extend it")
+    print(f"resuming from frame {frame} ({checkpoint_path(out_dir, frame).relative_to(out_dir)})", file=sys.stderr)
+    return frame
+
+
+def _init_warp(device: str) -> None:
+    """``wp.init()``; unless ``device`` asks for CUDA, without the line Warp's native library
+    prints on stderr where no CUDA driver loads (a CPU run needs none)."""
+    import warp as wp
+
+    if device.strip().lower().startswith("cuda"):
+        wp.init()
+        return
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:   # no stderr to quieten
+        wp.init()
+        return
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+        wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 if __name__ == "__main__":

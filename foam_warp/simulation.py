@@ -10,6 +10,11 @@ the state (``foam_warp.guard``) and the frame is handed to the writer thread (st
 ``foam_warp.io.frame_output``), every ``output.checkpoint_every`` frames with a checkpoint
 (``foam_warp.checkpoint``).
 
+At frame 1 the run says, in one warning, when its view cannot show foam: the camera starts inside
+a solid (a host check at build time), sees no water (a count of the depth map's covered nodes,
+gathered into the frame's one readback at that frame only), or, with foam on, sees no foam
+candidate (the foam's triangle count of that readback is 0: C* is 0 everywhere in view).
+
 On CUDA the device work of a foam interval (the field rebuild; the advection steps) replays as
 two CUDA graphs (``FlipSolver.graphs``), beside the water step's graph (which ends with the
 water's accelerations, ``FlipSolver.step``'s ``after``): the interval's end step
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -27,12 +33,19 @@ import numpy as np
 import warp as wp
 
 from .guard import BlowUpGuard
+from .kernels import frame_stats
+from .kernels.solid_index import solid_index
 from .screen.camera import Camera
 from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
 from .stage_clock import StageClock
 
 FOAM_KINDS = ["spray", "surface_foam", "bubble"]
+
+
+def steps_per_frame(time_config) -> int:
+    """Steps of one output frame: ``1 / fps`` over ``dt``, rounded, at least 1."""
+    return max(1, int(round(1.0 / time_config.fps / time_config.dt)))
 
 
 class Simulation:
@@ -72,7 +85,7 @@ class Simulation:
                                     self.solver.forces, self.solver.scratch, self.device, with_fields=self.foam is not None)
 
         self.frame_dt = 1.0 / scene.time.fps
-        self.steps_per_frame = max(1, int(round(self.frame_dt / scene.time.dt)))
+        self.steps_per_frame = steps_per_frame(scene.time)
         self.step_dt = self.frame_dt / self.steps_per_frame
         # The water's accelerations (what the cache stores for the foam) ride in the step's graph.
         self._set_accelerations = functools.partial(self.foam_water.set_accelerations,
@@ -96,6 +109,9 @@ class Simulation:
             self.frame_records = [r for r in read_records(self.out_dir / RECORDS) if int(r["frame"]) <= self.frame]
         self._step_index = self.frame * self.steps_per_frame
         """Steps done so far (the foam's clock and, with ``foam.every_step``, its emission keys)."""
+        self._covered = self.solver.readback.zeros(1, wp.int32)
+        """Map nodes the water covers, counted at frame 1 only (``_first_frame_warning``)."""
+        self._camera_solid = self._solid_holding_camera()
 
     def _build_denoiser(self, config):
         if config.kind == "network":
@@ -172,6 +188,8 @@ class Simulation:
         self.guard.measure()
         if self.foam is not None:
             self.foam.gather_stats()
+        if self.frame == 1:
+            frame_stats.count_covered(self.screen.maps.mask, self._covered)
         stats = self.solver.frame_stats()  # the frame's one readback copy: its wall time ends here
         wall_ms = (time.perf_counter() - t0) * 1e3
         self.clock.flush()  # resolves this frame's events: only now is its flip_step time known
@@ -193,8 +211,41 @@ class Simulation:
         }
         if self.foam is not None:
             record["foam"] = self.foam.frame_stats()
+        if self.frame == 1:
+            message = self._first_frame_warning(record)
+            if message:
+                warnings.warn(f"frame 1: {message}", RuntimeWarning, stacklevel=2)
         self.frame_records.append(record)
         return record
+
+    def _solid_holding_camera(self) -> int:
+        """The index of the solid the camera starts inside (at t = 0), or -1."""
+        solids = self.solver.solids
+        if not solids.count:
+            return -1
+        return int(solid_index(solids.params, 0.0, [self.scene.camera.position], self.device)[0])
+
+    def _first_frame_warning(self, record: dict) -> str | None:
+        """Why frame 1 shows no foam, if it can be told (module docstring): the first that applies."""
+        if self._camera_solid >= 0:
+            i = self._camera_solid
+            position = ", ".join(f"{v:.4g}" for v in self.scene.camera.position)
+            return (f"camera.position [{position}] lies inside solids[{i}] ({self.solver.solids.names[i]}) at t = 0; "
+                    "the maps see the water through the solid; move the camera out of it")
+        if record["particles"] and int(self.solver.readback.host(self._covered)[0]) == 0:
+            return ("the camera sees no water (its depth map is empty), so no foam can be emitted; "
+                    "point camera.position and camera.look_at at the water")
+        if self.foam is None:
+            return None
+        foam = self.scene.foam
+        if foam.rate == 0 or foam.max_particles == 0:
+            key = "foam.rate" if foam.rate == 0 else "foam.max_particles"
+            return f"foam is enabled, but {key} is 0, so no foam can be emitted"
+        if record["particles"] and record["foam"]["foam_triangles"] == 0:
+            return (f"foam is enabled, but no water in view is a foam candidate (C* is 0 everywhere: no crest "
+                    f"curved beyond foam.curvature's {foam.curvature[0]:g} 1/m accelerates beyond "
+                    f"foam.acceleration's {foam.acceleration[0]:g} m/s^2), so no foam is emitted")
+        return None
 
     def frames(self) -> Iterator[dict]:
         """Advances the scene one output frame at a time (without writing or checking)."""
@@ -267,7 +318,7 @@ class Simulation:
             scene_resolved=self.scene.resolved_dict(),
             scene_hash=self.scene.scene_hash(),
             device=f"{self.device.alias} ({self.device.name})",
-            stage_timings=self.clock.summary() | self._writer_timing(),
+            stage_timings=self.stage_timings(),
             solver_stats=self.solver_summary(),
             # While running, the frames done are frames.jsonl's (run.json is not rewritten per frame).
             counts={"records": RECORDS} if self.status == "running" else {
@@ -286,6 +337,10 @@ class Simulation:
     def checkpoint_every(self) -> int:
         """Frames between checkpoints (``output.checkpoint_every``; 0: none)."""
         return int(self.scene.output.checkpoint_every)
+
+    def stage_timings(self) -> dict:
+        """Milliseconds per stage (``StageClock.summary``) and the writer thread's: run.json's ``stage_timings``."""
+        return self.clock.summary() | self._writer_timing()
 
     def _writer_timing(self) -> dict:
         """The writer thread's time per frame (beside the simulation, not in its frame time)."""

@@ -6,7 +6,8 @@ frame's statistics readback has synchronised anyway): a stage's time is then the
 from its first to its last work (host-only work between them counts as the GPU waits for it).
 On the CPU, where launches run synchronously, it reads the host clock. ``profile=True`` (the
 ``--profile`` flag) synchronises the device before and after every stage instead and reads the
-host clock: exact per-stage wall times, at one synchronisation per stage.
+host clock: exact per-stage wall times, at one synchronisation per stage. ``format_table`` lays
+a summary out for the terminal (``--profile`` prints it at the end of the run).
 """
 from __future__ import annotations
 
@@ -71,3 +72,16 @@ class StageClock:
             k: {"total_ms": v, "calls": self.calls[k], "mean_ms": v / self.calls[k]}
             for k, v in self.total_ms.items()
         }
+
+
+def format_table(timings: dict, beside: tuple[str, ...] = ("writer_thread",)) -> str:
+    """``timings`` (stage -> total_ms, calls, mean_ms: ``StageClock.summary`` and the like) as a
+    text table, the most costly stage first, with each stage's share of their total; the stages
+    ``beside`` ran on another thread, beside the others, and have no share."""
+    total = sum(t["total_ms"] for k, t in timings.items() if k not in beside) or 1.0
+    width = max([len("stage")] + [len(k) for k in timings])
+    lines = [f"{'stage':<{width}}  {'calls':>7}  {'total ms':>11}  {'mean ms':>9}  {'share':>6}"]
+    for name, t in sorted(timings.items(), key=lambda kv: (kv[0] in beside, -kv[1]["total_ms"])):
+        share = "beside" if name in beside else f"{100.0 * t['total_ms'] / total:5.1f}%"
+        lines.append(f"{name:<{width}}  {t['calls']:>7,}  {t['total_ms']:>11,.1f}  {t['mean_ms']:>9.3f}  {share:>6}")
+    return "\n".join(lines)

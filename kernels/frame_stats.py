@@ -1,5 +1,8 @@
 """The water's per-frame counters gathered into one device array, so a frame reads them in one copy.
 
+``count_covered`` adds the map nodes some water covers into a counter of the same readback (the
+first frame's check that the camera sees water).
+
 Layout of ``out`` (float64; every counter is an integer below 2^53 or a float32, so exact):
 ``[particle_count, emitted, dropped, steps, solves, missed]`` (``HEADER`` entries), then the
 ``R`` substep counts of the step record, then the pressure record's ``P`` iterations, ``P``
@@ -58,3 +61,15 @@ def gather(particle_count, emit_total, emit_dropped, step_count, step_substeps, 
                 solve_iterations, solve_residual, solve_converged],
         outputs=[out], device=out.device,
     )
+
+
+@wp.kernel
+def count_covered_kernel(mask: wp.array2d[float], count: wp.array[wp.int32]):
+    j, i = wp.tid()
+    if mask[j, i] > 0.0:
+        wp.atomic_add(count, 0, 1)
+
+
+def count_covered(mask, count) -> None:
+    """Adds the nodes of ``mask`` (the maps' M) that water covers to ``count[0]`` (int32)."""
+    wp.launch(count_covered_kernel, dim=mask.shape, inputs=[mask], outputs=[count], device=mask.device)

@@ -1,5 +1,6 @@
 """The command line: user errors exit with code 2 and a one-line message, never a traceback."""
 import importlib.util
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -9,7 +10,7 @@ import warp as wp
 
 from foam_warp import run
 from child_env import child_env
-from tiny_scenes import TINY
+from tiny_scenes import TANK, TINY
 
 SCENES = Path(__file__).parents[1] / "scenes"
 
@@ -93,3 +94,45 @@ def test_runs_a_tiny_scene(tmp_path):
     assert (tmp_path / "tiny_out" / "tiny.usda").is_file()
     again = cli("tiny.yaml", "--device", "cpu", "--out", "tiny_out", "--overwrite", cwd=tmp_path)
     assert again.returncode == 0, again.stderr
+
+
+def frames_recorded(out):
+    return [json.loads(line)["frame"] for line in (out / "frames.jsonl").read_text().splitlines()]
+
+
+def test_resume_takes_the_runs_own_scene_and_frames_extend_it(tmp_path):
+    """The run's --set and --frames are not repeated: --resume continues with run.json's scene;
+    --resume --frames N goes on to frame N."""
+    (tmp_path / "tank.yaml").write_text(TANK)
+    out = tmp_path / "run"
+    first = cli("tank.yaml", "--device", "cpu", "--out", "run", "--frames", 5, "--set", "fluid.flip_ratio=0.9",
+                "--set", "output.checkpoint_every=4", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    again = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "resuming from frame 4 (checkpoints/0004.npz)" in again.stderr
+    assert frames_recorded(out) == [1, 2, 3, 4, 5]
+    longer = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", "--frames", 9, cwd=tmp_path)
+    assert longer.returncode == 0, longer.stderr
+    assert "resuming from frame 4 (checkpoints/0004.npz)" in longer.stderr
+    doc = json.loads((out / "run.json").read_text())
+    assert frames_recorded(out) == list(range(1, 10)) and doc["counts"]["frames"] == 9 and doc["complete"]
+    assert doc["scene"]["time"]["frames"] == 9 and doc["scene"]["fluid"]["flip_ratio"] == 0.9
+    done = cli("tank.yaml", "--device", "cpu", "--out", "run", "--resume", "--frames", 8, cwd=tmp_path)
+    assert_user_error(done, "checkpointed at frame 8 and time.frames is 8", "--frames N above 8")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("pxr") is None, reason="needs usd-core")
+def test_water_from_takes_the_caches_water_and_frames(tmp_path):
+    """A foam re-run needs neither the cache's water --set nor its --frames; its foam is the scene's."""
+    scene = TANK.replace("foam: {enabled: false}", "foam: {enabled: true, max_particles: 1000}")
+    (tmp_path / "tank.yaml").write_text(scene)
+    made = cli("tank.yaml", "--device", "cpu", "--out", "cache", "--frames", 3, "--set", "fluid.flip_ratio=0.9",
+               cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    rerun = cli("tank.yaml", "--device", "cpu", "--water-from", "cache", "--out", "foam", "--set", "foam.rate=2e6",
+                cwd=tmp_path)
+    assert rerun.returncode == 0, rerun.stderr
+    doc = json.loads((tmp_path / "foam" / "run.json").read_text())
+    assert doc["scene"]["time"]["frames"] == 3 and doc["scene"]["fluid"]["flip_ratio"] == 0.9
+    assert doc["scene"]["foam"]["rate"] == 2e6 and frames_recorded(tmp_path / "foam") == [1, 2, 3]

@@ -184,18 +184,33 @@ def test_g2p_reproduces_linear_field(device, transfer):
         np.testing.assert_array_equal(water.particle_affine.numpy(), 0.0)
 
 
-def test_apic_round_trip_conserves_momentum(device):
+def np_face_weights(grid, x):
+    """Summed trilinear P2G weight of every face (the partition of unity each particle spreads)."""
+    out = []
+    for axis in range(3):
+        weight = np.zeros(face_shapes(grid)[axis])
+        for p in range(len(x)):
+            base, f, _ = np_stencil(grid, axis, x[p])
+            for d in np.ndindex(2, 2, 2):
+                weight[tuple(base + d)] += np.prod([f[a] if d[a] else 1.0 - f[a] for a in range(3)])
+        out.append(weight)
+    return out
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_apic_round_trip_conserves_momentum(device, method):
+    """Grid momentum (face velocity x its summed weight) equals the particles' after an APIC P2G,
+    and again after the G2P. The weights come from NumPy: only the scatter keeps them on the
+    device (``TransferState.face_*_weight``), the gather normalises in registers."""
     rng = np.random.default_rng(3)
     n = 500
     x = interior_points(GRID, n, rng)
     v = rng.normal(size=(n, 3))
     c = rng.normal(size=(n, 3, 3)) * 3.0
     water, fields, scratch = make_state(GRID, x, v, device, c)
-    run_p2g(GRID, water, fields, scratch, True)
-    grid_momentum = [
-        float((face.numpy().astype(np.float64) * weight.numpy()).sum())
-        for face, weight in zip(faces_of(fields), (scratch.face_u_weight, scratch.face_v_weight, scratch.face_w_weight))
-    ]
+    run_p2g(GRID, water, fields, scratch, True, method)
+    weights = np_face_weights(GRID, x.astype(np.float32).astype(np.float64))
+    grid_momentum = [float((face.numpy().astype(np.float64) * w).sum()) for face, w in zip(faces_of(fields), weights)]
     np.testing.assert_allclose(grid_momentum, v.sum(axis=0), rtol=1e-4, atol=1e-3)
     run_g2p(GRID, water, fields, scratch, "apic")
     np.testing.assert_allclose(water.particle_v.numpy().astype(np.float64).sum(axis=0), v.sum(axis=0), rtol=1e-4, atol=1e-3)

@@ -1,16 +1,19 @@
 """Liquid sources of a scene: the initial fluid blocks and the continuous emitters.
 
-``seed_blocks`` fills the ``fluid.blocks`` once at build time (NumPy, jittered); ``EmitterSet``
-wraps the device emitters of ``kernels/emitters.py`` (``EmitterConfig`` of DESIGN.md section 4).
+``seed_blocks`` fills the ``fluid.blocks`` once at build time (NumPy, jittered), leaving out what
+lies inside a solid and saying so in one warning; ``EmitterSet`` wraps the device emitters of
+``kernels/emitters.py`` (``EmitterConfig`` of DESIGN.md section 4).
 """
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import warp as wp
 
 from foam_warp.kernels import emitters as kemit
+from foam_warp.kernels.solid_index import solid_index
 from foam_warp.sim.grid import Grid
 from foam_warp.sim.motion import HostMotion, cfg_get, motion_params, object_center, unit
 
@@ -142,12 +145,13 @@ def _inside(block, points, tol: float) -> np.ndarray:
 
 def seed_blocks(blocks, grid: Grid, particles_per_cell: int, seed: int, solids=None, chunk_cells: int = 1 << 18) -> np.ndarray:
     """Jittered particle positions (N, 3) float32 filling the union of ``blocks`` (box: lower/upper;
-    sphere: center/radius), skipping points inside ``solids`` at t = 0 (a SolidSet or None).
+    sphere: center/radius), skipping points inside ``solids`` at t = 0 (a SolidSet or None); when
+    it skips any, one RuntimeWarning says how many of which block lay inside which solids.
 
     Every cell touching a block gets ``particles_per_cell`` candidates: stratified (one jittered
     point in each of k^3 sub-cells) when ppc = k^3 (1, 8, 27, ...), uniform in the cell otherwise;
-    candidates inside a block are kept. A grid-aligned box block gets exactly ppc points per cell.
-    Deterministic for a given seed and grid.
+    candidates inside a block are kept (a point in several blocks counts for the first).
+    A grid-aligned box block gets exactly ppc points per cell. Deterministic for a given seed and grid.
     """
     lower = np.asarray(grid.lower, np.float64)
     dx = grid.dx
@@ -165,18 +169,37 @@ def seed_blocks(blocks, grid: Grid, particles_per_cell: int, seed: int, solids=N
         sub = np.stack(np.meshgrid(*(np.arange(k),) * 3, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float64)
     rng = np.random.default_rng(seed)
     tol = 1e-6 * dx
+    clip = solids is not None and solids.count > 0
+    seeded = np.zeros(len(blocks), np.int64)
+    removed = np.zeros((len(blocks), solids.count if clip else 0), np.int64)   # block x solid
     out = []
     for start in range(0, len(cells), chunk_cells):
         c = cells[start : start + chunk_cells].astype(np.float64)
         u = rng.random((len(c), ppc, 3))
         local = (sub[None] + u) / k if stratified else u
         pts = (lower + dx * (c[:, None, :] + local)).reshape(-1, 3)
-        keep = np.zeros(len(pts), dtype=bool)
-        for b in blocks:
-            keep |= _inside(b, pts, tol)
-        pts = pts[keep]
-        if solids is not None and solids.count and len(pts):
-            phi = solids.query(pts, 0.0)[0]
-            pts = pts[phi >= 0.0]
+        owner = np.full(len(pts), -1)
+        for i, b in enumerate(blocks):
+            owner[(owner < 0) & _inside(b, pts, tol)] = i
+        pts, owner = pts[owner >= 0], owner[owner >= 0]
+        seeded += np.bincount(owner, minlength=len(blocks))
+        if clip and len(pts):
+            held = solid_index(solids.params, 0.0, pts, solids.device)
+            np.add.at(removed, (owner[held >= 0], held[held >= 0]), 1)
+            pts = pts[held < 0]
         out.append(pts.astype(np.float32))
+    if removed.any():
+        warnings.warn(clipped_message(seeded, removed), RuntimeWarning, stacklevel=2)
     return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+
+
+def clipped_message(seeded: np.ndarray, removed: np.ndarray) -> str:
+    """``fluid.blocks[0]: 1,441 of 5,317 particles lie inside solids[0] and were removed`` for
+    every block that lost particles (``seeded``: per block; ``removed``: per block and solid)."""
+    parts = []
+    for b in np.flatnonzero(removed.sum(axis=1)):
+        names = [f"solids[{s}]" for s in np.flatnonzero(removed[b])]
+        where = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        parts.append(f"fluid.blocks[{b}]: {int(removed[b].sum()):,} of {int(seeded[b]):,} particles lie inside "
+                     f"{where} and were removed")
+    return "; ".join(parts)
