@@ -1,11 +1,12 @@
 """Choosing the Warp device and refusing scenes that cannot fit in its memory.
 
 ``check_memory_fit`` runs before anything is allocated, so an oversized grid, particle
-count, foam capacity, map or output buffer is a clear error naming the scene key to change,
-never an out-of-memory crash. The bytes per cell, particle and map node below are what the
-solver, ``FoamWater`` (the foam's view of the water), ``ScreenMaps``, ``FoamSystem``
-(``FoamState`` twice, ``TriangleState``) and the network denoiser really allocate, and what the
-frame loop's outputs allocate on the host (``io.frame_output``: the writer's snapshots, the
+count, foam capacity, map, denoiser network or output buffer is a clear error naming the scene
+key to change, never an out-of-memory crash. The bytes per cell, particle and map node below are
+what the solver, ``FoamWater`` (the foam's view of the water), ``ScreenMaps``, ``FoamSystem``
+(``FoamState`` twice, ``TriangleState``) and the network denoiser (sized from its checkpoint's
+architecture, :func:`network_memory`) really allocate, and what the frame loop's outputs allocate
+on the host (``io.frame_output``: the writer's snapshots, the
 layer workers' shared memory; ``checkpoint``: the host copy of the state);
 ``tests/test_memory.py`` measures the allocations of a built ``Simulation`` and its
 ``FrameOutputs`` against them.
@@ -16,11 +17,12 @@ import os
 import re
 from dataclasses import dataclass
 
-from .scene.errors import DeviceError
+from .scene.errors import DeviceError, SceneError
+from .scene.fields import MAX_PARTICLES
 from .scene.schema import Scene
 
 __all__ = ["DeviceError", "MemoryEstimate", "resolve_device", "estimate_particles", "estimate_memory",
-           "available_memory", "check_memory_fit"]
+           "network_memory", "available_memory", "check_memory_fit"]
 
 GRID_BYTES_PER_CELL = 128
 """Measured 125-135 bytes a cell (32x16x16 to 96x48x48, the most on the smallest grid): face
@@ -43,9 +45,13 @@ two scratch maps, two view-depth maps and the vec3 normal."""
 TRIANGLE_BYTES_PER_NODE = 296
 """With foam: four triangles per lattice cell of the maps (2D and 3D vertices, expected and
 emitted count, offset: 288 bytes) and the per-cell count and offset (8)."""
-NETWORK_BYTES_PER_NODE = 2048
-"""The network denoiser's peak working memory: measured 1.8-2.0 KB a node for the compact
-preset in float32 on the CPU (512x384 and 1024x768 maps); bfloat16 on CUDA needs less."""
+NETWORK_WORKING_MARGIN = 1.25
+"""The network's peak working memory over :func:`network_memory`'s count of live float32
+activations: the CPU's measured peak of a forward pass at 400x304 nodes was 0.66 to 1.2 times
+the count over the presets (compact3, compact, compact_half, small, fast, dncnn small);
+bfloat16 on CUDA needs less."""
+NETWORK_WEIGHT_COPIES = 2
+"""float32 copies of the weights: the network loaded from its checkpoint and its inference copy."""
 SNAPSHOT_WATER_BYTES_PER_PARTICLE = 44
 """With ``output.usd``: the writer's host snapshot of a frame's water (positions, velocities and
 accelerations, 12 bytes each, ids 8) at capacity; ``writer.QUEUE_DEPTH`` (2) snapshots."""
@@ -67,8 +73,6 @@ pressure and the multigrid levels' cell types (about 6), CG's statistics (12 KB)
 22.9-24.2 bytes a cell from 32x16x16 to 48x24x24."""
 FOAM_STATE_BYTES_PER_PARTICLE = 44
 """One ``FoamState`` (foam_x, _v 12 each, _id 8, _age, _lifetime, _kind 4 each)."""
-MAX_PARTICLES = 2**31 - 1
-"""Most water (and foam) particles: counts and indices are int32 on the device."""
 MAX_ESTIMATE = 2**70
 """Estimates are capped here (far beyond any device) so that no scene overflows them."""
 
@@ -121,9 +125,9 @@ def _count(x: float) -> int:
 @dataclass(frozen=True)
 class MemoryEstimate:
     """Bytes a scene needs, by part: ``grid``, ``water``, ``foam`` and ``screen`` (the maps,
-    their filters, the foam triangles and the network denoiser's working memory, all sized by
-    ``screen.resolution``) on its device; ``host`` the frame loop's host buffers, by the output
-    key that allocates them (the writer's two frame snapshots, the checkpoint's copy of the
+    their filters, the foam triangles and the network denoiser's weights and working memory, all
+    but the weights sized by ``screen.resolution``) on its device; ``host`` the frame loop's host
+    buffers, by the output key that allocates them (the writer's two frame snapshots, the checkpoint's copy of the
     state and on CUDA the layer workers' shared memory). On the CPU both come out of the same
     memory; on CUDA the host buffers are pinned host memory."""
 
@@ -152,9 +156,8 @@ def estimate_memory(scene: Scene, device: str = "cpu", write_outputs: bool = Tru
     ``write_outputs``)."""
     foam_on = scene.foam.enabled
     nx, ny = scene.screen.resolution
-    per_node = MAP_BYTES_PER_NODE + (NETWORK_BYTES_PER_NODE if scene.denoiser.kind == "network" else 0)
     triangles = (nx - 1) * (ny - 1) * (TRIANGLE_BYTES_PER_NODE if foam_on else 0)
-    screen = nx * ny * per_node + triangles
+    screen = nx * ny * MAP_BYTES_PER_NODE + triangles + _network_bytes(scene, nx, ny)
     grid_bytes = GRID_BYTES_PER_CELL - (0 if foam_on else FOAM_FIELD_BYTES_PER_CELL)
     particles = estimate_particles(scene)
     foam_slots = scene.foam.max_particles if foam_on else 0
@@ -163,6 +166,47 @@ def estimate_memory(scene: Scene, device: str = "cpu", write_outputs: bool = Tru
                           foam=foam_slots * FOAM_BYTES_PER_PARTICLE,
                           screen=screen,
                           host=_host_buffers(scene, device, particles, foam_slots, triangles) if write_outputs else {})
+
+
+def network_memory(config, nx: int, ny: int) -> tuple[int, int]:
+    """(weights, working memory) in bytes of a denoiser network of ``config`` (a NetworkConfig)
+    on ``nx`` x ``ny`` maps.
+
+    The weights are :data:`NETWORK_WEIGHT_COPIES` float32 copies of its state dict. The working
+    memory counts the float32 activations alive at the peak of a forward pass, times
+    :data:`NETWORK_WORKING_MARGIN`: the input and its padded copy, the residual and its crop, and
+    at level l of a U-Net (the map padded to a multiple of unshuffle * 2^levels, then
+    pixel-unshuffled and halved l times) the encoder's skip features kept for the decoder plus the
+    largest convolution's input, output and concatenation; a DnCNN holds three feature maps."""
+    from .denoise.checkpoint import weight_count
+
+    s = config.unshuffle
+    multiple = s * 2**config.levels
+    full = -(-ny // multiple) * multiple * (-(-nx // multiple) * multiple)
+    floats = (2 * config.in_channels + 2 * 2) * full
+    if config.arch == "dncnn":
+        floats += 3 * config.channels[0] * full
+    else:
+        peak = 0
+        for level, (ch, dc) in enumerate(zip(config.channels, reversed(config.decoder_channels))):
+            nodes = full // (s * s * 4**level)
+            floats += ch * nodes
+            peak = max(peak, 3 * max(ch, dc) * nodes, 3 * dc * nodes + ch * nodes)
+        floats += peak
+    return NETWORK_WEIGHT_COPIES * 4 * weight_count(config), int(NETWORK_WORKING_MARGIN * 4 * floats)
+
+
+def _network_bytes(scene: Scene, nx: int, ny: int) -> int:
+    if scene.denoiser.kind != "network":
+        return 0
+    return sum(network_memory(_network(scene)[1], nx, ny))
+
+
+def _network(scene: Scene):
+    """(path, NetworkConfig) of the scene's denoiser checkpoint; CheckpointError when unusable."""
+    from .denoise.checkpoint import network_of
+
+    return network_of(scene.denoiser.checkpoint)
 
 
 def _host_buffers(scene: Scene, device: str, particles: int, foam_slots: int, triangles: int) -> dict[str, int]:
@@ -220,15 +264,23 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_f
     ``domain.resolution`` for the grid, ``fluid.particles_per_cell`` for the water (or
     ``emitters[i].rate`` when one emitter brings most of it), ``foam.max_particles`` for the
     foam, ``screen.resolution`` for the maps and the output key of a host buffer
-    (``output.usd``, ``output.maps``, ``output.preview``, ``output.checkpoint_every``)."""
-    need = estimate_memory(scene, device, write_outputs)
+    (``output.usd``, ``output.maps``, ``output.preview``, ``output.checkpoint_every``).
+    A denoiser network that would not fit even on the smallest maps (2x2 nodes) names
+    ``denoiser.checkpoint``; a checkpoint that cannot be read is a SceneError there."""
+    from .denoise.checkpoint import CheckpointError
+
+    free = available_memory(device) if free is None else free
+    try:
+        _check_network_fit(scene, device, free, scene_file)
+        need = estimate_memory(scene, device, write_outputs)
+    except CheckpointError as e:
+        raise SceneError(scene_file or "<scene>", "denoiser.checkpoint", str(e)) from None
     sources = _particles_by_source(scene)
     water_key = max(sources, key=sources.get)
     if water_key == "fluid.blocks" or sources[water_key] * 2 < sum(sources.values()):
         water_key = "fluid.particles_per_cell"
     water = estimate_particles(scene)
     on_cuda = device.startswith("cuda")
-    free = available_memory(device) if free is None else free
     if on_cuda and need.host:
         host_free = available_memory("cpu") if host_free is None else host_free
         if host_free is not None and need.host_total > host_free:
@@ -256,6 +308,21 @@ def check_memory_fit(scene: Scene, device: str, free: int | None = None, scene_f
         f"(grid {nx}x{ny}x{nz} cells: {_gib(need.grid)}; {_num(water)} water particles: "
         f"{_gib(need.water)}; foam capacity {scene.foam.max_particles:,}: {_gib(need.foam)}; "
         f"{sx}x{sy} maps: {_gib(need.screen)}{host}); lower {key} ({_gib(part)} of it)", key_path=key, file=scene_file)
+
+
+def _check_network_fit(scene: Scene, device: str, free: int | None, scene_file) -> None:
+    """DeviceError (``denoiser.checkpoint``) for a network whose weights and working memory on the
+    smallest maps exceed ``free``: an architecture no screen.resolution makes fit."""
+    if scene.denoiser.kind != "network" or free is None:
+        return
+    path, config = _network(scene)
+    weights, working = network_memory(config, 2, 2)
+    if weights + working > free:
+        raise DeviceError(
+            f"{path}: the denoiser network ({config.arch} {config.preset}, kernel {config.kernel}, channels "
+            f"{list(config.channels)}) needs about {_gib(weights + working)} on {device} even on 2x2 maps "
+            f"(weights {_gib(weights)}) but only {_gib(free)} is free; use another checkpoint or denoiser.kind "
+            "adaptive", key_path="denoiser.checkpoint", file=scene_file)
 
 
 def _host_parts(need: MemoryEstimate) -> str:

@@ -186,22 +186,32 @@ def test_out_of_range(tmp_path, override, key):
 def test_all_problems_are_listed(tmp_path):
     err = error_of(write(tmp_path, MINIMAL), ["time.frames=0", "foam.rate=-1"])
     assert [k for k, _ in err.problems] == ["time.frames", "foam.rate"]
-    assert len(str(err).splitlines()) == 2
+    assert str(err) == f"{err.file}: time.frames: must be >= 1 (got 0) (set by --set) (and 1 more problem)"
 
 
 @pytest.mark.parametrize("override, key", [
     ("fluid.blocks[0].upper=[1.2, 0.5, 1]", "fluid.blocks[0].upper"),
     ("fluid.blocks[0].lower=[-0.1, 0, 0]", "fluid.blocks[0].lower"),
     ("fluid.blocks[0]={shape: sphere, center: [0.9, 0.5, 0.5], radius: 0.2}", "fluid.blocks[0].center"),
-    ("solids[0].center=[0.95, 0.3, 0.5]", "solids[0].center"),
-    ("solids[0]={shape: box, center: [0.5, 0.5, 0.5], size: [0.2, 1.2, 0.2]}", "solids[0].center"),
-    ("solids[0]={shape: cylinder, center: [0.5, 0.5, 0.5], radius: 0.3, height: 0.9, axis: [1, 1, 0]}",
+    ("solids[0].center=[1.15, 0.3, 0.5]", "solids[0].center"),
+    ("solids[0]={shape: box, center: [0.5, 1.7, 0.5], size: [0.2, 1.2, 0.2]}", "solids[0].center"),
+    ("solids[0]={shape: cylinder, center: [0.5, -0.6, 0.5], radius: 0.3, height: 0.9, axis: [1, 1, 0]}",
      "solids[0].center"),
     ("emitters[0].center=[0.5, 1.1, 0.5]", "emitters[0].center"),
 ])
 def test_objects_outside_domain(tmp_path, override, key):
     err = error_of(write(tmp_path, MINIMAL), [override])
     assert err.key_path == key and "outside the domain" in err.reason, str(err)
+
+
+@pytest.mark.parametrize("override", [
+    "solids[0].center=[0.95, 0.3, 0.5]",
+    "solids[0]={shape: box, center: [0.5, 0.5, 0.5], size: [0.2, 1.2, 0.2]}",
+    "solids[0]={shape: cylinder, center: [0.5, 0.5, 0.5], radius: 0.3, height: 0.9, axis: [1, 1, 0]}",
+])
+def test_solids_may_cross_the_walls(tmp_path, override):
+    """The walls clip a solid as they clip the water: only one wholly outside is refused."""
+    load_scene(write(tmp_path, MINIMAL), [override])
 
 
 def test_emitters_cannot_pour_more_water_than_the_domain_holds(tmp_path):
@@ -213,13 +223,14 @@ def test_emitters_cannot_pour_more_water_than_the_domain_holds(tmp_path):
 
 
 def test_rotated_box_bounding_box(tmp_path):
-    # A 0.9 m square plate fits upright in the 1 m cube; turned 45 degrees about z its diagonal does not.
+    # A 0.9 m square plate 1.1 m above the floor of the 1 m cube is outside it upright; turned
+    # 45 degrees about z its diagonal (half 0.64 m) reaches back in.
     box = "{shape: box, size: [0.9, 0.9, 0.1], motion: {type: keyframes, keyframes: [%s]}}"
-    upright = "{time: 0, position: [0.5, 0.5, 0.5]}"
-    turned = "{time: 1, position: [0.5, 0.5, 0.5], rotation_deg: [0, 0, 45]}"
-    scene = load_scene(write(tmp_path, MINIMAL), ["solids[0]=" + box % upright])
-    assert scene.solids[0].center == (0.5, 0.5, 0.5)
-    err = error_of(write(tmp_path, MINIMAL), ["solids[0]=" + box % f"{upright}, {turned}"])
+    turned = "{time: 0, position: [0.5, 1.55, 0.5], rotation_deg: [0, 0, 45]}"
+    upright = "{time: 1, position: [0.5, 1.55, 0.5]}"
+    scene = load_scene(write(tmp_path, MINIMAL), ["solids[0]=" + box % turned])
+    assert scene.solids[0].center == (0.5, 1.55, 0.5)
+    err = error_of(write(tmp_path, MINIMAL), ["solids[0]=" + box % f"{turned}, {upright}"])
     assert err.key_path == "solids[0].motion.keyframes[1].position"
 
 
@@ -227,7 +238,7 @@ def test_mesh_bounding_box_and_missing_file(tmp_path):
     (tmp_path / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     mesh = "solids[0]={shape: mesh, path: tri.obj, center: [0.1, 0.1, 0.1], scale: %s}"
     assert load_scene(write(tmp_path, MINIMAL), [mesh % 0.5]).solids[0].scale == 0.5
-    assert error_of(write(tmp_path, MINIMAL), [mesh % 1.0]).key_path == "solids[0].center"
+    assert error_of(write(tmp_path, MINIMAL), [(mesh % 1.0).replace("[0.1, 0.1", "[1.05, 0.1")]).key_path == "solids[0].center"
     err = error_of(write(tmp_path, MINIMAL), ["solids[0]={shape: mesh, path: nope.obj, center: [0, 0, 0]}"])
     assert err.key_path == "solids[0].path" and "not found" in err.reason
 

@@ -6,19 +6,28 @@ A checkpoint is a dict of plain data and tensors::
      "optimizer": state_dict | None, "scheduler": state_dict | None, "step": int, "extra": dict}
 
 ``extra`` must be JSON-serialisable (training arguments, data summary, metrics). Every failure to
-use a checkpoint (missing file, truncated or corrupt file, foreign content, architecture that does
-not match) raises CheckpointError(path, reason), which the CLIs print without a traceback.
+use a checkpoint (missing file, truncated or corrupt file, foreign content, a config of the wrong
+types, weights that do not match the architecture, are not real floating-point numbers or are not
+finite) raises CheckpointError(path, reason), which the CLIs print without a traceback, and is found
+before the network is allocated: the architecture is laid out on torch's ``meta`` device first
+(no memory), which is also how ``foam_warp.device`` sizes a network for the memory check. Torch's
+warnings while a checkpoint is read or laid out are silenced: the one line is the error, if any.
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
+import math
 import pickle
 import re
+import warnings
 import zipfile
 from pathlib import Path
 
 import torch
 from torch import nn
+from torch.overrides import TorchFunctionMode
 
 from ..io.atomic import atomic_write
 from ..scene.errors import UserError
@@ -26,6 +35,11 @@ from .model import NetworkConfig, ResidualNet, build_model
 
 FORMAT = "foam_warp.denoise/1"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.pt"
+MAX_LEVELS = 13
+"""Most U-Net levels: each halves the map, and 2^13 = 8192 is the largest map (fields.MAX_MAP_NODES)."""
+MAX_LAYERS = 1024
+"""Most convolutions of a network (the presets have at most 31): bounds the time taken to lay it out."""
+WEIGHT_DTYPES = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
 
 
 class CheckpointError(UserError):
@@ -79,8 +93,11 @@ def save_checkpoint(path, model: nn.Module, config: NetworkConfig | dict, optimi
     return path
 
 
-def load_checkpoint(path, map_location="cpu") -> dict:
-    """Read and check a checkpoint written by save_checkpoint; raises CheckpointError."""
+def load_checkpoint(path, map_location="cpu", mmap: bool = False) -> dict:
+    """Read and check a checkpoint written by save_checkpoint; raises CheckpointError.
+
+    ``mmap``: map the tensors' data instead of reading it (for the config and the shapes alone;
+    torch maps only zip archives, so any other file is read, and judged, as without it)."""
     path = resolve_checkpoint_path(path)
     if not path.exists():
         hint = " (the default weights are not installed)" if path == DEFAULT_WEIGHTS else ""
@@ -90,7 +107,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     if path.stat().st_size == 0:
         raise CheckpointError(path, "empty file")
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        with _quiet():
+            ckpt = torch.load(path, map_location=map_location, weights_only=True, mmap=mmap and zipfile.is_zipfile(path))
     except pickle.UnpicklingError as e:
         found = re.search(r"GLOBAL ([\w.]+)", str(e))  # torch names the global it refused to import
         if found:
@@ -110,15 +128,95 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return ckpt
 
 
+@contextlib.contextmanager
+def _quiet():
+    """Silences torch's warnings (its own words on a file or an initialisation) while a checkpoint
+    is read or a network laid out, so that a checkpoint's problem is reported in one line."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+_FIELD_TYPES = {"int": int, "float": float, "bool": bool, "str": str, "tuple[int, ...]": tuple}
+
+
 def config_from_checkpoint(path, ckpt: dict) -> NetworkConfig:
+    """The checkpoint's NetworkConfig, each field of its declared type and the network's depth
+    bounded (MAX_LEVELS, MAX_LAYERS); raises CheckpointError."""
+    raw = ckpt["config"]
+    if not isinstance(raw, dict):
+        raise CheckpointError(path, f"invalid network config: a {type(raw).__name__}, not a mapping")
+    for field in dataclasses.fields(NetworkConfig):
+        if field.name in raw:
+            _check_field(path, field.name, _FIELD_TYPES.get(field.type), raw[field.name])
     try:
-        return NetworkConfig.from_dict(ckpt["config"])
+        config = NetworkConfig.from_dict(raw)
     except (ValueError, TypeError) as e:
         raise CheckpointError(path, f"invalid network config: {e}") from None
+    layers = sum(config.convs) + sum(config.decoder_convs)
+    if config.levels > MAX_LEVELS or layers > MAX_LAYERS:
+        raise CheckpointError(path, f"invalid network config: {config.levels} levels and {layers} convolutions "
+                                    f"(at most {MAX_LEVELS} levels, each halving the map, and {MAX_LAYERS} convolutions)")
+    return config
 
 
-def load_state(path, model: nn.Module, state: dict) -> None:
-    """load_state_dict(strict) with mismatches reported as CheckpointError (architecture mismatch)."""
+def _check_field(path, name: str, kind: type | None, value) -> None:
+    def fail(what):
+        raise CheckpointError(path, f"invalid network config: {name} must be {what} (got {value!r:.60})")
+
+    def count(v):
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+    if kind is bool and not isinstance(value, bool):
+        fail("true or false")
+    elif kind is str and not isinstance(value, str):
+        fail("a string")
+    elif kind is float and (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)):
+        fail("a finite number")
+    elif kind is int and not count(value):
+        fail("an integer >= 1")
+    elif kind is tuple:
+        items = [value] if name == "decoder_channels" and count(value) else value   # one width for every level
+        if not isinstance(items, (list, tuple)) or not all(count(v) for v in items):
+            fail("a list of integers >= 1")
+
+
+class _SkipMetaInit(TorchFunctionMode):
+    """Skips in-place initialisations (``normal_``, ``uniform_``, ``zero_``) of meta tensors: they
+    set no values there, and torch's first one loads its meta kernels for seconds."""
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        name = getattr(func, "__name__", "")
+        if name.endswith("_") and not name.endswith("__") and args and isinstance(args[0], torch.Tensor) \
+                and args[0].is_meta:
+            return args[0]
+        return func(*args, **(kwargs or {}))
+
+
+def layout(config: NetworkConfig) -> ResidualNet:
+    """The network of ``config`` on torch's ``meta`` device: every shape, no memory."""
+    with _quiet(), _SkipMetaInit(), torch.device("meta"):
+        return build_model(config)
+
+
+def weight_count(config: NetworkConfig) -> int:
+    """Numbers in the network's weights and buffers (its state dict)."""
+    return sum(t.numel() for t in layout(config).state_dict().values())
+
+
+def network_of(path) -> tuple[Path, NetworkConfig]:
+    """The resolved path and the NetworkConfig of a checkpoint, without reading its weights."""
+    path = resolve_checkpoint_path(path)
+    return path, config_from_checkpoint(path, load_checkpoint(path, mmap=True))
+
+
+def check_state(path, model: nn.Module, state) -> None:
+    """CheckpointError unless ``state`` holds exactly ``model``'s weights: the same names and shapes
+    (an architecture mismatch), dense tensors of a real floating-point type where the model has
+    floating-point ones, and finite values (NaN or Inf weights denoise to garbage, silently).
+    ``model`` may be a :func:`layout`, so the check allocates nothing."""
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(path, "the 'model' entry must map weight names to tensors")
     target = _unwrap(model)
     own = target.state_dict()
     missing = [k for k in own if k not in state]
@@ -134,7 +232,23 @@ def load_state(path, model: nn.Module, state: dict) -> None:
         if shapes:
             parts.append(f"{len(shapes)} of other shape (e.g. {shapes[0]})")
         raise CheckpointError(path, "architecture mismatch: " + "; ".join(parts))
-    target.load_state_dict(state, strict=True)
+    for name, mine in own.items():
+        theirs = state[name]
+        if theirs.layout != torch.strided or theirs.device.type == "meta":
+            raise CheckpointError(path, f"weight {name} is not a dense tensor with data ({theirs.layout}, "
+                                        f"on {theirs.device.type})")
+        if mine.is_floating_point() and theirs.dtype not in WEIGHT_DTYPES:
+            raise CheckpointError(path, f"weight {name} is {theirs.dtype}, not a real floating-point tensor "
+                                        "(float16, bfloat16, float32 or float64)")
+        if mine.is_floating_point() and not bool(torch.isfinite(theirs).all()):
+            raise CheckpointError(path, f"weight {name} holds non-finite values (NaN or Inf): the network would "
+                                        "denoise every map to garbage; use another checkpoint")
+
+
+def load_state(path, model: nn.Module, state: dict) -> None:
+    """load_state_dict(strict) after :func:`check_state`, whose problems are CheckpointErrors."""
+    check_state(path, model, state)
+    _unwrap(model).load_state_dict(state, strict=True)
 
 
 def check_architecture(path, config: NetworkConfig, arch: str | None = None, preset: str | None = None) -> None:
@@ -151,6 +265,8 @@ def build_model_from_checkpoint(path, map_location="cpu", arch: str | None = Non
     ckpt = load_checkpoint(path, map_location="cpu")
     config = config_from_checkpoint(path, ckpt)
     check_architecture(path, config, arch, preset)
-    model = build_model(config)
-    load_state(path, model, ckpt["model"])
+    check_state(path, layout(config), ckpt["model"])   # before the network is allocated
+    with _quiet():
+        model = build_model(config)
+    model.load_state_dict(ckpt["model"], strict=True)
     return model.to(map_location).eval()

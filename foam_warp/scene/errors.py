@@ -17,8 +17,9 @@ class SceneError(UserError):
     ``file`` is the scene file as given (or ``<scene>`` for a scene built from a dict),
     ``key_path`` is like ``solids[1].center`` (None when the problem has no key, such as a
     YAML syntax error) and ``reason`` says what is wrong. When validation finds several
-    problems, the first is in ``file/key_path/reason`` and all of them are in ``problems``,
-    one line each in the message.
+    problems, the first is in ``file/key_path/reason`` and all of them are in ``problems``;
+    the message stays one line, the first problem and a count of the rest
+    (``... (and 2 more problems)``), so the command line prints one ``error:`` line.
     """
 
     def __init__(self, file, key_path: str | None, reason: str, more: list[tuple[str | None, str]] = ()):
@@ -26,7 +27,9 @@ class SceneError(UserError):
         self.key_path = key_path
         self.reason = reason
         self.problems = [(key_path, reason), *more]
-        super().__init__("\n".join(_line(self.file, k, r) for k, r in self.problems))
+        rest = len(self.problems) - 1
+        count = f" (and {rest} more problem{'s' if rest > 1 else ''})" if rest else ""
+        super().__init__(_line(self.file, key_path, reason) + count)
 
 
 class DeviceError(UserError):

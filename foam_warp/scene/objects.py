@@ -3,6 +3,7 @@ that solids and emitters share (static, rotate, translate, keyframes). ``Scene``
 checks their poses against the domain."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
@@ -10,14 +11,15 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from ..sim.obj import read_obj
-from .fields import (FLOAT32_MAX, MAX_KEYFRAMES, MAX_MAGNITUDE, MAX_NAME, REQUIRED, Direction, InvalidAt, Length,
-                     Real, StrictModel, Text, Vec3, _fixed_list, _unit, check_variant)
+from .fields import (FLOAT32_EPS, FLOAT32_MAX, MAX_ANGULAR_SPEED, MAX_KEYFRAMES, MAX_MAGNITUDE, MAX_NAME, MAX_SPEED,
+                     MAX_TIME, MIN_DURATION, MIN_LENGTH, REQUIRED, Direction, InvalidAt, Length, Real, StrictModel,
+                     Text, Vec3, _fixed_list, _unit, check_variant)
 
 
 class Keyframe(StrictModel):
     """A pose of a keyframed object; poses are interpolated linearly between keyframes."""
 
-    time: float = Field(ge=0, le=1e9, description="time (s)")
+    time: float = Field(ge=0, le=MAX_TIME, description="time (s)")
     position: Vec3 = Field(description="world position of the object's centre (m)")
     rotation_deg: Vec3 = Field((0.0, 0.0, 0.0), description="rotation about the centre: Euler angles (degrees) applied about X, then Y, then Z (USD rotateXYZ)")
 
@@ -44,9 +46,7 @@ class MotionConfig(StrictModel):
             if not self.keyframes:
                 raise InvalidAt(("keyframes",), "must hold at least one keyframe")
             for k in range(1, len(self.keyframes)):
-                prev, t = self.keyframes[k - 1].time, self.keyframes[k].time
-                if t <= prev:
-                    raise InvalidAt(("keyframes", k, "time"), f"must be > keyframes[{k - 1}].time = {prev:g} (got {t:g})")
+                _check_gap(self.keyframes[k - 1], self.keyframes[k], k)
         return self
 
     def poses(self, center: tuple) -> list[tuple[tuple, tuple, np.ndarray]]:
@@ -55,6 +55,25 @@ class MotionConfig(StrictModel):
             return [(("motion", "keyframes", k, "position"), kf.position, euler_xyz_matrix(kf.rotation_deg))
                     for k, kf in enumerate(self.keyframes)]
         return [(("center",), center, np.eye(3))]
+
+
+def _check_gap(before: Keyframe, after: Keyframe, k: int) -> None:
+    """Keyframe ``k`` comes at least MIN_DURATION after keyframe ``k - 1``, and the motion between
+    them (linear in position and in the Euler angles) stays within the speed bounds, so the
+    blow-up guard's bound on solid speeds stays finite."""
+    gap = after.time - before.time
+    if gap < MIN_DURATION:
+        raise InvalidAt(("keyframes", k, "time"), f"must be >= keyframes[{k - 1}].time + {MIN_DURATION:g} s = "
+                                                   f"{before.time + MIN_DURATION:.10g} (got {after.time:.10g})")
+    speed = float(np.linalg.norm(np.subtract(after.position, before.position))) / gap
+    if speed > MAX_SPEED:
+        raise InvalidAt(("keyframes", k, "position"), f"moves {speed:.3g} m/s from keyframes[{k - 1}], more than "
+                                                       f"{MAX_SPEED:g} m/s; space the keyframes further apart in time")
+    turn = float(np.linalg.norm(np.radians(np.subtract(after.rotation_deg, before.rotation_deg)))) / gap
+    if turn > MAX_ANGULAR_SPEED:
+        raise InvalidAt(("keyframes", k, "rotation_deg"), f"turns {turn:.3g} rad/s from keyframes[{k - 1}], more "
+                                                           f"than {MAX_ANGULAR_SPEED:g} rad/s; space the keyframes "
+                                                           "further apart in time")
 
 
 def euler_xyz_matrix(rotation_deg) -> np.ndarray:
@@ -98,7 +117,7 @@ class SolidConfig(StrictModel):
     height: Optional[Length] = Field(None, description="cylinder: full height along axis (m)")
     axis: Optional[Direction] = Field(None, description="cylinder: axis direction (default [0, 1, 0])")
     path: Optional[Text] = Field(None, description="mesh: OBJ file, relative to the scene file's folder")
-    scale: Optional[Length] = Field(None, description="mesh: uniform scale of the OBJ's coordinates (default 1)")
+    scale: Optional[Length] = Field(None, description="mesh: uniform scale of the OBJ's coordinates, metres per OBJ unit (default 1)")
     motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
 
     @model_validator(mode="after")
@@ -114,8 +133,25 @@ class SolidConfig(StrictModel):
         _place(self)
         return self
 
-    def bounds_at(self, center, rotation: np.ndarray, base_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-        """World bounding box (m) of the solid placed at ``center`` with ``rotation``."""
+    def mesh_points(self, base_dir: Path) -> np.ndarray | None:
+        """A mesh's vertices (m, about its centre), scaled: every vertex, used by a face or not, as
+        sim/solids.py builds the mesh from the same file. None for the other shapes. ObjError for a
+        malformed file; InvalidAt for a mesh whose faces all have zero area (it bounds nothing)."""
+        if self.shape != "mesh":
+            return None
+        mesh = read_obj(base_dir / self.path)
+        if _degenerate(mesh.points, mesh.triangles()):
+            raise InvalidAt(("path",), f"{self.path}: every face has zero area (its vertices coincide or lie on one "
+                                       "line): the mesh bounds no solid")
+        points = mesh.points * self.scale
+        if _degenerate(points.astype(np.float32).astype(np.float64), mesh.triangles()):
+            raise InvalidAt(("scale",), f"{self.scale:g} shrinks the mesh {self.path} below float32 precision "
+                                        "(every face has zero area)")
+        return points
+
+    def bounds_at(self, center, rotation: np.ndarray, points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """World bounding box (m) of the solid placed at ``center`` with ``rotation``; ``points``
+        are a mesh's :meth:`mesh_points`."""
         c = np.asarray(center, dtype=np.float64)
         if self.shape == "box":
             half = np.abs(rotation) @ (np.asarray(self.size) / 2.0)
@@ -125,10 +161,17 @@ class SolidConfig(StrictModel):
             a = rotation @ np.asarray(self.axis)
             half = np.abs(a) * self.height / 2.0 + self.radius * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
         else:
-            # Every vertex, used by a face or not: sim/solids.py builds the mesh from the same file.
-            points = c + (read_obj(base_dir / self.path).points * self.scale) @ rotation.T
-            return points.min(axis=0), points.max(axis=0)
+            placed = c + points @ rotation.T
+            return placed.min(axis=0), placed.max(axis=0)
         return c - half, c + half
+
+
+def _degenerate(points: np.ndarray, triangles: np.ndarray) -> bool:
+    """Whether every triangle's area is zero at float32 precision of the mesh's size."""
+    size = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    doubled = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    return not np.any(doubled > 2.0 * (FLOAT32_EPS * size) ** 2)
 
 
 class EmitterConfig(StrictModel):
@@ -141,8 +184,8 @@ class EmitterConfig(StrictModel):
     direction: Optional[Direction] = Field(None, description="nozzle: normal of the disc (default: the direction of velocity)")
     velocity: Vec3 = Field((0.0, 0.0, 0.0), description="velocity of the emitted water (m/s), in the emitter's frame (it turns with the emitter)")
     rate: float = Field(gt=0, le=MAX_MAGNITUDE, description="volume of water emitted per second (m^3/s)")
-    start: float = Field(0.0, ge=0, le=1e9, description="time emission starts (s)")
-    stop: Optional[float] = Field(None, le=1e9, description="time emission stops (s); null for never")
+    start: float = Field(0.0, ge=0, le=MAX_TIME, description="time emission starts (s)")
+    stop: Optional[float] = Field(None, le=MAX_TIME, description="time emission stops (s); null for never")
     motion: MotionConfig = Field(default_factory=MotionConfig, description="kinematic motion")
 
     @model_validator(mode="after")
@@ -174,5 +217,18 @@ class ForceConfig(StrictModel):
     type: Literal["vortex"] = Field(description="vortex")
     center: Vec3 = Field(description="a point on the vortex axis (m)")
     axis: Direction = Field((0.0, 1.0, 0.0), description="vortex axis direction")
-    strength: float = Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX, description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense")
-    softening: float = Field(0.01, gt=0, le=FLOAT32_MAX, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
+    strength: float = Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX, description="strength (m^4/s^2 so that F is an acceleration); the sign sets the turning sense; its peak acceleration is bounded like gravity")
+    softening: float = Field(0.01, ge=MIN_LENGTH**2, le=MAX_MAGNITUDE**2, description="softening added to |r|^2 (m^2) so F stays finite on the axis")
+
+    @model_validator(mode="after")
+    def _peak_acceleration(self):
+        peak = self.peak_acceleration()
+        if peak > MAX_MAGNITUDE:
+            raise InvalidAt(("strength",), f"gives a peak acceleration of {peak:.3g} m/s^2 (at |r| = sqrt(softening / 3)"
+                                           f" = {math.sqrt(self.softening / 3.0):.3g} m), more than {MAX_MAGNITUDE:g} "
+                                           "m/s^2; lower |strength| or raise softening")
+        return self
+
+    def peak_acceleration(self) -> float:
+        """Largest |F| (m/s^2) over all offsets: |strength| r / (r^2 + s)^2 peaks at r^2 = s / 3."""
+        return abs(self.strength) * 9.0 / (16.0 * math.sqrt(3.0)) * self.softening**-1.5

@@ -4,10 +4,12 @@ solids, emitters and forces, and their motion, in ``objects``; the value types i
 Strict means: unknown keys are errors, a number is never read from a string (an int is
 accepted where a float is expected), booleans are only ``true``/``false``, non-finite
 numbers are rejected, strings hold no control characters, and every range below is checked:
-every size, count, coordinate and string has an upper bound (``fields``: ``MAX_MAGNITUDE``,
-``MAX_FRAMES``, ...), so no finite value overflows, hangs a kernel or exhausts memory before
-the memory check (``foam_warp.device``) sees it. Vectors are lists of three numbers in SI units with y up.
-Everything has a default except ``name`` and ``domain``.
+every number has a lower and an upper bound (``fields``: ``MAX_MAGNITUDE``, ``MIN_TOLERANCE``,
+...), so no finite value overflows, loses itself in float32 rounding, hangs a kernel or exhausts
+memory before the memory check (``foam_warp.device``) sees it. Vectors are lists of three numbers
+in SI units with y up. Everything has a default except ``name`` and ``domain``. A solid may
+cross the domain's walls (they clip it as they clip the water); water blocks and emitters must
+lie inside.
 
 Shape- and type-specific keys (a box's ``size``, a rotation's ``angular_velocity``) are
 required where they apply and rejected where they do not; optional ones are filled in, so
@@ -27,9 +29,12 @@ from pydantic import Field, ValidationInfo, model_validator
 
 from ..sim.grid import Grid
 from ..sim.obj import ObjError
-from .fields import (FLOAT32_MAX, MAX_FILTER_SIZE, MAX_FRAMES, MAX_LIST, MAX_MAGNITUDE, MAX_MAP_NODES, MAX_NAME,
-                     MAX_SEED, MAX_SPLAT_RADIUS_CELLS, MAX_STEPS_PER_FRAME, MIN_EXTENT, REQUIRED, Direction, InvalidAt,
-                     Length, Positive, StrictModel, Text, Vec3, _fixed_list, check_variant)
+from .fields import (MAX_DEPTH_RATIO, MAX_FILTER_SIZE, MAX_FOAM_RATE, MAX_FOV_DEG, MAX_FRAMES, MAX_LIST,
+                     MAX_MAGNITUDE, MAX_MAP_NODES, MAX_NAME, MAX_PARTICLES, MAX_SCREEN_PIXELS, MAX_SEED,
+                     MAX_SPLAT_RADIUS_CELLS, MAX_STEPS_PER_FRAME, MAX_TIME, MAX_WEBER, MIN_CELL_PER_COORDINATE,
+                     MIN_DEPTH_RATIO, MIN_DURATION, MIN_EXTENT, MIN_FOV_DEG, MIN_NEAR, MIN_SPLAT_RADIUS_CELLS,
+                     MIN_TOLERANCE, REQUIRED, Direction, InvalidAt, Length, StrictModel, Text, Vec3, check_variant,
+                     _fixed_list)
 from .objects import EmitterConfig, ForceConfig, SolidConfig
 
 
@@ -65,6 +70,13 @@ class DomainConfig(StrictModel):
             if self.upper[a] < self.lower[a] + MIN_EXTENT:
                 raise InvalidAt(("upper", a), f"must be >= lower[{a}] + {MIN_EXTENT:g} m = {self.lower[a] + MIN_EXTENT:g}"
                                               f" (got {self.upper[a]:g})")
+        dx = max(u - l for l, u in zip(self.lower, self.upper)) / self.resolution
+        farthest = max(abs(c) for c in (*self.lower, *self.upper))
+        if dx < MIN_CELL_PER_COORDINATE * farthest:
+            raise InvalidAt(("resolution",), f"gives cells of {dx:.3g} m, too small for float32 positions "
+                                             f"{farthest:g} m from the origin (cells there must be >= "
+                                             f"{MIN_CELL_PER_COORDINATE * farthest:.3g} m); lower the resolution or "
+                                             "move the domain nearer the origin")
         return self
 
 
@@ -114,7 +126,8 @@ class PressureConfig(StrictModel):
     """The pressure projection: preconditioned conjugate gradients."""
 
     preconditioner: Literal["jacobi", "mg"] = Field("mg", description="jacobi | mg (geometric multigrid V-cycle)")
-    tolerance: float = Field(1e-5, gt=0, lt=1, description="relative residual at which CG stops")
+    tolerance: float = Field(1e-5, ge=MIN_TOLERANCE, lt=1, description="relative residual at which CG stops; at "
+                             "least 1e-6 (float32 precision); below 1 (the residual CG starts from)")
     max_iterations: int = Field(500, ge=1, le=100_000, description="CG iteration cap; a solve that reaches it is reported")
 
 
@@ -124,22 +137,26 @@ class CameraConfig(StrictModel):
     position: Optional[Vec3] = Field(None, description="eye position (m); default: in front of and above the domain, framing it")
     look_at: Optional[Vec3] = Field(None, description="point looked at (m); default the domain's centre")
     up: Direction = Field((0.0, 1.0, 0.0), description="up direction")
-    fov_deg: float = Field(45.0, gt=0, lt=180, description="vertical field of view (degrees)")
-    near: float = Field(0.05, gt=0, le=MAX_MAGNITUDE, description="near clipping distance (m)")
-    far: float = Field(100.0, gt=0, le=MAX_MAGNITUDE, description="far clipping distance (m); > near")
+    fov_deg: float = Field(45.0, ge=MIN_FOV_DEG, le=MAX_FOV_DEG, description="vertical field of view (degrees)")
+    near: float = Field(0.05, ge=MIN_NEAR, le=MAX_MAGNITUDE, description="near clipping distance (m)")
+    far: float = Field(100.0, gt=0, le=MAX_MAGNITUDE, description="far clipping distance (m); 2 to 1e7 times near")
 
     @model_validator(mode="after")
     def _near_far(self):
-        if self.far <= self.near:
-            raise InvalidAt(("far",), f"must be > near = {self.near:g} (got {self.far:g})")
+        if self.far < MIN_DEPTH_RATIO * self.near:
+            raise InvalidAt(("far",), f"must be >= {MIN_DEPTH_RATIO:g} x near = {MIN_DEPTH_RATIO * self.near:g} "
+                                      f"(got {self.far:g}): closer planes magnify the float32 rounding of depths")
+        if self.far > MAX_DEPTH_RATIO * self.near:
+            raise InvalidAt(("far",), f"must be <= {MAX_DEPTH_RATIO:g} x near = {MAX_DEPTH_RATIO * self.near:g} "
+                                      f"(got {self.far:g}): float32 depths cannot tell near from far beyond that")
         return self
 
 
 class FilterConfig(StrictModel):
     """The adaptive binomial filter (Eq 6): size n* = |d| * alpha where |d| > eta, else 3."""
 
-    alpha: float = Field(12.0, ge=0, le=FLOAT32_MAX, description="filter size per unit of acceleration |d|")
-    eta: float = Field(0.05, ge=0, le=FLOAT32_MAX, description="acceleration threshold (m/s) above which the size adapts")
+    alpha: float = Field(12.0, ge=0, le=MAX_MAGNITUDE, description="filter size per unit of acceleration |d|")
+    eta: float = Field(0.05, ge=0, le=MAX_MAGNITUDE, description="acceleration threshold (m/s) above which the size adapts")
     max_size: int = Field(15, ge=3, le=MAX_FILTER_SIZE, description="largest filter size (odd)")
 
     @model_validator(mode="after")
@@ -154,12 +171,31 @@ class ScreenConfig(StrictModel):
 
     resolution: Annotated[tuple[Annotated[int, Field(ge=2, le=MAX_MAP_NODES)], Annotated[int, Field(ge=2, le=MAX_MAP_NODES)]],
                           _fixed_list(2, "integers")] = Field((400, 300), description="map nodes [Nx, Ny]")
-    spacing: float = Field(2.0, gt=0, le=1000, description="node spacing h (pixels)")
+    spacing: float = Field(2.0, gt=0, le=1000, description="node spacing h (pixels); the screen W x H must be "
+                           f"1 to {MAX_SCREEN_PIXELS} pixels a side")
     particle_radius: Optional[Length] = Field(None, description="particle radius r for splatting (m); null for the default derived from dx")
     filter: FilterConfig = Field(default_factory=FilterConfig, description="adaptive filter parameters")
 
+    @model_validator(mode="after")
+    def _screen_size(self):
+        nx, ny = self.resolution
+        if min(nx, ny) * self.spacing < 1.0:
+            raise InvalidAt(("spacing",), f"must be >= 1 / {min(nx, ny)} = {1.0 / min(nx, ny):.4g}: the screen "
+                                          f"{nx} h x {ny} h must be at least 1 pixel a side (got {self.spacing:g})")
+        if max(nx, ny) * self.spacing > MAX_SCREEN_PIXELS:
+            raise InvalidAt(("spacing",), f"must be <= {MAX_SCREEN_PIXELS} / {max(nx, ny)} = "
+                                          f"{MAX_SCREEN_PIXELS / max(nx, ny):.4g}: the screen {nx} h x {ny} h must be "
+                                          f"at most {MAX_SCREEN_PIXELS} pixels a side (got {self.spacing:g})")
+        return self
 
-_Ramp = Annotated[tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]], _fixed_list(2, "numbers")]
+
+def _ramp(upper: float):
+    """``[lower, upper]`` of a smooth ramp, each in [0, ``upper``]."""
+    bound = Annotated[float, Field(ge=0, le=upper)]
+    return Annotated[tuple[bound, bound], _fixed_list(2, "numbers")]
+
+
+_Lifetime = Annotated[float, Field(ge=MIN_DURATION, le=MAX_TIME)]
 
 
 class FoamConfig(StrictModel):
@@ -168,12 +204,13 @@ class FoamConfig(StrictModel):
 
     enabled: bool = Field(True, description="simulate foam")
     every_step: bool = Field(False, description="build maps and emit foam every step instead of every frame")
-    rate: float = Field(1.0e6, ge=0, description="foam particles per m^2 of candidate surface per second at full weight")
-    acceleration: _Ramp = Field((1.0, 10.0), description="[lower, upper] ramp of the acceleration D*/dt (m/s^2, Eq 12)")
-    curvature: _Ramp = Field((0.0, 0.5), description="[lower, upper] ramp of the mean curvature of Z* over 10 cm (1/m, Eq 12)")
-    weber: _Ramp = Field((12.0, 150.0), description="[lower, upper] ramp of the Weber number rho |u|^2 (1 cm) / sigma")
-    max_particles: int = Field(2_000_000, ge=0, description="foam capacity; emission beyond it is dropped and counted")
-    lifetime: Annotated[tuple[Positive, Positive], _fixed_list(2, "numbers")] = Field(
+    rate: float = Field(1.0e6, ge=0, le=MAX_FOAM_RATE, description="foam particles per m^2 of candidate surface per "
+                        "second at full weight; at most 2^31 - 1 (fills the largest foam capacity from 1 m^2 in 1 s)")
+    acceleration: _ramp(MAX_MAGNITUDE) = Field((1.0, 10.0), description="[lower, upper] ramp of the acceleration D*/dt (m/s^2, Eq 12)")
+    curvature: _ramp(MAX_MAGNITUDE) = Field((0.0, 0.5), description="[lower, upper] ramp of the mean curvature of Z* over 10 cm (1/m, Eq 12)")
+    weber: _ramp(MAX_WEBER) = Field((12.0, 150.0), description="[lower, upper] ramp of the Weber number rho |u|^2 (1 cm) / sigma")
+    max_particles: int = Field(2_000_000, ge=0, le=MAX_PARTICLES, description="foam capacity; emission beyond it is dropped and counted")
+    lifetime: Annotated[tuple[_Lifetime, _Lifetime], _fixed_list(2, "numbers")] = Field(
         (1.5, 3.0), description="[min, max] lifetime (s); each particle draws one uniformly")
 
     @model_validator(mode="after")
@@ -199,7 +236,7 @@ class OutputConfig(StrictModel):
     usd: bool = Field(True, description="write the USD cache")
     maps: bool = Field(False, description="write maps/NNNN.exr per frame")
     preview: bool = Field(False, description="write preview/NNNN.png per frame")
-    checkpoint_every: int = Field(10, ge=0, description="frames between restart checkpoints for --resume (the whole "
+    checkpoint_every: int = Field(10, ge=0, le=MAX_FRAMES, description="frames between restart checkpoints for --resume (the whole "
                                   "state, about the simulation's device memory; only the newest is kept); 0 for none")
 
 
@@ -247,13 +284,19 @@ class Scene(StrictModel):
             if solid.name in names:
                 raise InvalidAt(("solids", i, "name"), f"{solid.name!r} is used by an earlier solid")
             names.add(solid.name)
+            try:
+                points = solid.mesh_points(base_dir)
+            except ObjError as e:
+                raise InvalidAt(("solids", i, "path"), str(e)) from None
+            except InvalidAt as e:
+                raise InvalidAt(("solids", i, *e.path), e.reason) from None
             for key, center, rotation in solid.motion.poses(solid.center):
-                try:
-                    a, b = solid.bounds_at(center, rotation, base_dir)
-                except ObjError as e:
-                    raise InvalidAt(("solids", i, "path"), str(e)) from None
-                if outside(a, b):
-                    raise InvalidAt(("solids", i, *key), f"the solid's bounding box {_vec(a)} .. {_vec(b)} reaches outside {where}")
+                a, b = solid.bounds_at(center, rotation, points)
+                # A solid may cross the walls (the walls clip it as they clip the water); only one
+                # wholly outside the domain is a mistake.
+                if np.any(b < lo - tol) or np.any(a > hi + tol):
+                    raise InvalidAt(("solids", i, *key), f"the solid's bounding box {_vec(a)} .. {_vec(b)} lies "
+                                                         f"entirely outside {where}")
         for i, emitter in enumerate(self.emitters):
             for key, center, _ in emitter.motion.poses(emitter.center):
                 c = np.array(center)
@@ -271,6 +314,9 @@ class Scene(StrictModel):
         if radius is not None and radius > MAX_SPLAT_RADIUS_CELLS * dx:
             raise InvalidAt(("screen", "particle_radius"), f"must be <= {MAX_SPLAT_RADIUS_CELLS} cells = "
                                                            f"{MAX_SPLAT_RADIUS_CELLS * dx:.4g} m (got {radius:g})")
+        if radius is not None and radius < MIN_SPLAT_RADIUS_CELLS * dx:
+            raise InvalidAt(("screen", "particle_radius"), f"must be >= {MIN_SPLAT_RADIUS_CELLS} cells = "
+                                                           f"{MIN_SPLAT_RADIUS_CELLS * dx:.4g} m (got {radius:g})")
         self._default_camera()
         if self.output.dir is None:
             self.output.dir = f"out/{self.name}"
@@ -289,8 +335,9 @@ class Scene(StrictModel):
             direction = np.array([0.0, 0.4, 1.0]) / math.sqrt(1.16)
             cam.position = tuple(float(v) for v in np.array(cam.look_at) + direction * distance)
         view = np.subtract(cam.look_at, cam.position)
-        if not np.any(view):
-            raise InvalidAt(("camera", "look_at"), "must differ from camera.position")
+        if np.linalg.norm(view) < MIN_NEAR:
+            raise InvalidAt(("camera", "look_at"), f"must be at least {MIN_NEAR:g} m from camera.position "
+                                                   f"{list(cam.position)} (got {list(cam.look_at)})")
         if np.linalg.norm(np.cross(view / np.linalg.norm(view), cam.up)) < 1e-6:
             raise InvalidAt(("camera", "up"), "must not be parallel to the viewing direction")
 
