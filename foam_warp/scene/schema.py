@@ -145,7 +145,7 @@ class CameraConfig(StrictModel):
     def _near_far(self):
         if self.far < MIN_DEPTH_RATIO * self.near:
             raise InvalidAt(("far",), f"must be >= {MIN_DEPTH_RATIO:g} x near = {MIN_DEPTH_RATIO * self.near:g} "
-                                      f"(got {self.far:g}): closer planes magnify the float32 rounding of depths")
+                                      f"(got {self.far:.10g}): closer planes magnify the float32 rounding of depths")
         if self.far > MAX_DEPTH_RATIO * self.near:
             raise InvalidAt(("far",), f"must be <= {MAX_DEPTH_RATIO:g} x near = {MAX_DEPTH_RATIO * self.near:g} "
                                       f"(got {self.far:g}): float32 depths cannot tell near from far beyond that")
