@@ -1,8 +1,10 @@
 #!/bin/bash
-# Issue 14, step 1 of 2 on the GPU machine: the training data. Every shipped scene x 2 seeds (seed 0
+# Training the denoiser on one GPU, step 1 of 2: the training data. Every shipped scene x 2 seeds (seed 0
 # with the scene's camera, seed 1 with a jittered one) x grid resolutions 48, 64 and 96, 30 frames
-# each: 36 runs, 12 processes at once (4 shards per resolution). Then the uncompressed cache the
-# trainers share. DATA=folder (default /tmp/d14), SMALL=1 for a CPU smoke test of this script.
+# each: 36 runs, 12 processes at once (4 shards per resolution, at most 170 s each; the whole takes
+# about half a minute on an H100). Then the uncompressed cache the trainers share.
+# Needs: the repository with its dependencies, one CUDA GPU, and room for the shards and their
+# cache (a few GB) under DATA. DATA=folder (default /tmp/d14), SMALL=1 for a CPU smoke test of this script.
 DATA="${DATA:-/tmp/d14}"; mkdir -p "$DATA"; export PYTHONUNBUFFERED=1
 RES="48 64 96"; FRAMES=30; SHARDS=4; DEV="--device cuda:0"; EXTRA=()
 if [ -n "$SMALL" ]; then RES="12 16"; FRAMES=4; SHARDS=2; DEV="--device cpu"; EXTRA=(--set "screen.resolution=[64,48]"); fi

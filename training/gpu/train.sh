@@ -1,17 +1,18 @@
 #!/bin/bash
-# Issue 14, step 2 of 2 on the GPU machine (after training/gpu/data.sh): train temporal networks
+# Training the denoiser on one GPU, step 2 of 2 (after training/gpu/data.sh): train temporal networks
 # (default: the fast preset at three flicker weights) and the DnCNN baseline at once on the one GPU, each until its
 # validation loss is flat (2% over the last fifth of the steps, from MIN_STEPS on) or MINUTES pass
-# (a later call resumes: RESUME=1 adds --resume); then evaluate all
-# on the three held-out scenes (one process per scene) and time every preset. OUT=results folder.
+# (RESUME=1 continues every run from RUNS/<run>/last.pt: weights, Adam's state, schedule, history); then evaluate all
+# on the three held-out scenes (one process per scene) and time every preset.
+# Needs: the data of training/gpu/data.sh in DATA, the starting checkpoints named by INIT, DNCNN_INIT or NETS (if
+# any), and MINUTES of training plus a few minutes of evaluation. OUT=results folder.
 # SMALL=1: a CPU smoke test of this script. PHASE=train or PHASE=eval: that half only (default both).
 DATA="${DATA:-/tmp/d14}"; RUNS="${RUNS:-/tmp/r14}"; OUT="${OUT:-results/issue14}"; MINUTES="${MINUTES:-8}"
 mkdir -p "$OUT" "$RUNS"; export PYTHONUNBUFFERED=1
-# FROM=folder holding an earlier call's runs_best_<run>.tar and runs_last_<run>.tar files (on a fresh machine: carried
-# in a git-ignored folder, after training/gpu/data.sh has made the data again): unpacked into RUNS, and the runs resume.
-# One tar per run and file, so each stays under the 16 MB a returned file may have: best.pt goes in float16, and a
-# last.pt over 15 MB (Adam's state of a compact-sized network) stays in RUNS only: on a warm machine (/tmp is kept
-# between calls a few seconds apart) RESUME=1 resumes it, on a fresh one such a run cannot resume.
+# FROM=folder holding the runs_best_<run>.tar and runs_last_<run>.tar files an earlier run of this script wrote to
+# its OUT: unpacked into RUNS, and the runs resume (where RUNS is empty, after training/gpu/data.sh has made the
+# data again). Each run's best.pt is packed in float16 with its curves and log; its last.pt only when under 15 MB,
+# which Adam's state of a compact-sized network is not: such a run resumes only from RUNS itself (RESUME=1).
 if [ -n "$FROM" ]; then for t in "$FROM"/runs_best_*.tar "$FROM"/runs_last_*.tar; do
   [ -f "$t" ] || { echo "FROM=$FROM: no $(basename "$t")" >&2; exit 2; }; tar -xf "$t" -C "$RUNS"; done; RESUME=1; fi
 T0=$(date +%s); L="$OUT"/log14.txt
