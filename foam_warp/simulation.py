@@ -13,7 +13,9 @@ the state (``foam_warp.guard``) and the frame is handed to the writer thread (st
 At frame 1 the run says, in one warning, when its view cannot show foam: the camera starts inside
 a solid (a host check at build time), sees no water (a count of the depth map's covered nodes,
 gathered into the frame's one readback at that frame only), or, with foam on, sees no foam
-candidate (the foam's triangle count of that readback is 0: C* is 0 everywhere in view).
+candidate (the foam's triangle count of that readback is 0: C* is 0 everywhere in view) in a
+scene that nothing will stir later (no emitter, force field or moving solid, and the water
+slower than the Weber ramp's lower end).
 
 On CUDA the device work of a foam interval (the field rebuild; the advection steps) replays as
 two CUDA graphs (``FlipSolver.graphs``), beside the water step's graph (which ends with the
@@ -241,11 +243,23 @@ class Simulation:
         if foam.rate == 0 or foam.max_particles == 0:
             key = "foam.rate" if foam.rate == 0 else "foam.max_particles"
             return f"foam is enabled, but {key} is 0, so no foam can be emitted"
-        if record["particles"] and record["foam"]["foam_triangles"] == 0:
+        if record["particles"] and record["foam"]["foam_triangles"] == 0 and self._quiet(record):
             return (f"foam is enabled, but no water in view is a foam candidate (C* is 0 everywhere: no crest "
                     f"curved beyond foam.curvature's {foam.curvature[0]:g} 1/m accelerates beyond "
-                    f"foam.acceleration's {foam.acceleration[0]:g} m/s^2), so no foam is emitted")
+                    f"foam.acceleration's {foam.acceleration[0]:g} m/s^2), and nothing in the scene will stir "
+                    f"the water, so no foam is emitted")
         return None
+
+    def _quiet(self, record: dict) -> bool:
+        """Nothing will set the water moving after frame 1: no emitter, force field or moving solid,
+        and the water slower than the Weber ramp's lower end. A scene that starts calm and is
+        stirred later (an emitter, a paddle) gets no warning for its calm first frame."""
+        from .kernels.foam_emit import SURFACE_TENSION, WATER_DENSITY, WEBER_LENGTH
+
+        sc = self.scene
+        moving = any(s.motion.type != "static" for s in sc.solids)
+        slowest_foaming = (sc.foam.weber[0] * SURFACE_TENSION / (WATER_DENSITY * WEBER_LENGTH)) ** 0.5
+        return not (sc.emitters or sc.forces or moving) and record["max_water_speed"] < slowest_foaming
 
     def frames(self) -> Iterator[dict]:
         """Advances the scene one output frame at a time (without writing or checking)."""
