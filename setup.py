@@ -1,4 +1,4 @@
-"""Installs the top-level ``kernels/`` folder as ``foam_warp.kernels`` (DESIGN.md section 2)."""
+"""Installs the top-level ``kernels/`` folder as ``foam_warp.kernels`` (docs/design.md#principles)."""
 from setuptools import find_packages, setup
 
 packages = [p for p in find_packages(include=["foam_warp", "foam_warp.*"])]

@@ -9,7 +9,7 @@ a floor time and the ratio measured / floor (1 would be a stage running at copy 
 Every model is a lower bound: each array the stage must read is read once and each array it must
 write is written once, with no re-reads of neighbours (stencils and trilinear gathers are assumed
 to hit in cache) and no intermediate arrays that a fused implementation could keep on chip. Grid
-stages count the dense grid as laid out (DESIGN.md: MAC grid over the whole domain), except the
+stages count the dense grid as laid out (docs/design.md#conventions: MAC grid over the whole domain), except the
 pressure iterations, which count the active cells plus one diagonal byte per cell and scan (the
 solver writes nothing else). Stages bound
 by compute (the denoiser network), by atomics rather than bytes, or by the host (USD writing,

@@ -1,6 +1,6 @@
 """Pressure benchmark cases: the dam-break projection with jacobi and mg, and the same system for peers.
 
-``bench_pressure`` times ``PressureSolver.project`` on a dam-break layout (DESIGN.md section 8:
+``bench_pressure`` times ``PressureSolver.project`` on a dam-break layout (benchmarks/README.md#yardsticks:
 water x < 0.4, y < 0.6 of a cube, full depth, AIR above and beside it, domain walls all round)
 whose faces hold one step of gravity plus P2G-like noise. ``assemble_scipy`` builds the identical
 matrix and right-hand side as ``scipy.sparse`` CSR on the active cells, so the harness can solve

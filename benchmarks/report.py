@@ -186,7 +186,7 @@ def _yardsticks_table(r: dict, cases: list[dict]) -> list[str]:
                     f"{fmt(y.get('ours_over_yardstick'))} |")
     if not rows:
         return []
-    return ["## Yardsticks (DESIGN.md section 8)", "", "ours/yardstick above 1: slower than the yardstick.", "",
+    return ["## Yardsticks", "", "ours/yardstick above 1: slower than the yardstick.", "",
             "| case | yardstick | yardstick ms | ours ms | ours/yardstick |", "|---|---|---:|---:|---:|"] + rows + [""]
 
 

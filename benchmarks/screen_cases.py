@@ -1,6 +1,6 @@
 """Benchmark cases of the screen-space maps: splat (Eq 1-5), filters (Eq 6), curvature (Eq 11).
 
-The scene is the paper's two-boxes tank seen by its camera (DESIGN.md section 4): a water
+The scene is the paper's two-boxes tank seen by its camera (scenes/two_boxes.yaml): a water
 slab of 1.5 x 0.4 x 1.0 m filled with ``n_particles`` jittered particles (radius = their
 spacing, as the default ``0.5 dx`` at 8 particles per cell), in shuffled memory order as
 after some simulated mixing, splatted into ``nx x ny`` nodes spaced 2 pixels apart.

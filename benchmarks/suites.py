@@ -48,7 +48,7 @@ class Case:
     axis: str | None = None  # "particles" | "grid": the sweep plot the case belongs to
     x: float | None = None  # its value on that axis (particle count; cells per axis)
     peers: Callable[[dict], list[dict]] | None = None
-    yardstick: dict | None = None  # DESIGN.md section 8, for this device kind and size
+    yardstick: dict | None = None  # benchmarks/README.md#yardsticks, for this device kind and size
     target_ms: float | None = None  # the paper-scale target (TARGETS)
     target_of: str = "median_ms"  # the record field the target applies to
 
@@ -148,7 +148,7 @@ PLANS[("test", True)] = PLANS[("test", False)]
 
 SUITES = ("test", "quick", "full", "paper")
 
-# DESIGN.md section 8. Blender FLIP Fluids (CPU only) is what a user compares both our CPU and our GPU
+# benchmarks/README.md#yardsticks. Blender FLIP Fluids (CPU only) is what a user compares both our CPU and our GPU
 # frames with; the plain CUDA kernels were measured on an H100.
 BLENDER_FLIP = {64: {"what": "Blender FLIP Fluids 1.8.5, 2 CPU cores (3.66 s on 1)", "median_ms": 2290.0},
                 128: {"what": "Blender FLIP Fluids 1.8.5, 2 CPU cores", "median_ms": 16700.0}}
@@ -242,7 +242,7 @@ def _override_label(overrides: list[str]) -> dict:
 
 
 def _dam_column_particles(res: int) -> int:
-    """Particles of the DESIGN.md section 8 dam break column (0.4 x 0.6, full depth, 8 per cell)."""
+    """Particles of the yardstick dam break column (benchmarks/README.md#yardsticks: 0.4 x 0.6, full depth, 8 per cell)."""
     return int(8 * 0.4 * 0.6 * res**3)
 
 

@@ -1,4 +1,4 @@
-"""Restart checkpoints (``output.checkpoint_every``) and ``--resume`` (DESIGN.md section 5).
+"""Restart checkpoints (``output.checkpoint_every``) and ``--resume`` (docs/design.md#checkpoints).
 
 A checkpoint is the whole state the next frame reads, as one ``checkpoints/NNNN.npz`` (NumPy's
 uncompressed zip of arrays, written atomically, NNNN = the last frame it includes):

@@ -1,4 +1,4 @@
-"""The frame loop of DESIGN.md section 1 (the paper's Algorithm 1) over the stage components.
+"""The frame loop of docs/design.md#the-frame (the paper's Algorithm 1) over the stage components.
 
 ``Simulation`` owns the FLIP solver, the screen maps, the denoiser, the foam system and
 the writers. It reads as the algorithm: every step the water moves (steps 1-4); every

@@ -9,7 +9,7 @@ w = (1 - q43 z_p) / (q41 (2x_p/W - 1) + q42 (2y_p/H - 1) + q44),
 (x, y, z, 1) = Q ((2x_p/W - 1) w, (2y_p/H - 1) w, z_p, w) (``unproject`` of kernels/unproject.py).
 
 **Particles per triangle: a rate** (the paper defers the count to Kim et al. 2016/2021; this is
-ours, DESIGN.md section 3). For triangle t with world vertices a, b, c, centroid x_t, screen
+ours, docs/design.md#foam-emission). For triangle t with world vertices a, b, c, centroid x_t, screen
 centroid (x_t', y_t') (pixels) and apparent area A_t = |((b - a) x (c - a)) . r_t| / 2 (m^2, the
 area seen along the unit view ray r_t from the camera to x_t: the candidate surface as the
 camera sees it, so roughness of the depth map below the node spacing and the cliffs of its

@@ -1,6 +1,6 @@
 """External body forces on the MAC faces: gravity and vortex fields.
 
-The vortex field (DESIGN.md section 3, the paper's tornado) around an axis through ``center``
+The vortex field (docs/scenes.md#forces, the paper's tornado) around an axis through ``center``
 with unit direction ``a`` is ``F = s (a x r) / (|r|^2 + eps)^2``, ``r`` the part of
 ``x - center`` perpendicular to ``a``, ``s`` the strength (m^4/s^2) and ``eps`` the softening
 (m^2). With ``a = z`` and ``s = 1`` it is the paper's ``(-y, x, 0) / (x^2 + y^2)^2``. Forces are

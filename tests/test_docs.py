@@ -98,7 +98,6 @@ def test_links_into_the_design_land_on_a_section():
 
 def test_nothing_cites_the_founding_brief_outside_docs():
     """Code and pages cite docs/design.md, never the founding brief that lives outside the repository."""
-    pytest.skip("enabled after the citation sweep")   # remove this line once no file outside docs/ cites it
     citing = []
     for path in repository_files():
         rel = path.relative_to(ROOT)

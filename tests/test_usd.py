@@ -219,7 +219,7 @@ def test_prototypes_and_camera(tmp_path):
 
 
 def test_what_users_tools_see(tmp_path):
-    """DESIGN.md section 7: prims and prototypes in the root (or topology) layer, clips bring only samples."""
+    """docs/design.md#known-traps: prims and prototypes in the root (or topology) layer, clips bring only samples."""
     with make_writer(tmp_path) as w:
         write(w, [1, 2, 3])
     stage = open_stage(tmp_path)

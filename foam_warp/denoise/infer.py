@@ -1,4 +1,4 @@
-"""The network denoiser in the simulation loop (stage 6 of DESIGN.md section 1).
+"""The network denoiser in the simulation loop (stage 6 of docs/design.md#stages).
 
 MapDenoiser reads the raw maps D, Z, M of a MapState and writes D*, Z* into its accel_f and
 depth_f arrays. Warp kernels (``map_io.py``) normalise the maps straight into the network's

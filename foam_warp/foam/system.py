@@ -1,4 +1,4 @@
-"""The foam stage of the frame loop (DESIGN.md section 1, steps 8-12; Kim & Kim 2022, Eq 9-12).
+"""The foam stage of the frame loop (docs/design.md#the-frame, steps 8-12; Kim & Kim 2022, Eq 9-12).
 
 ``emit`` turns the denoised screen maps into foam particles: candidate weights C* (Eq 12 as
 physical ramps, kernels/marching_squares.py), marching squares over C* > 0, 3D triangles

@@ -1,7 +1,7 @@
 """Crash-safe file writes: every output is written under a temporary name and renamed.
 
 A reader (or a resumed run) sees either the previous complete file or the new complete
-file, never half of one (DESIGN.md section 5). The temporary file lives in the target's
+file, never half of one (docs/design.md#atomic-writes). The temporary file lives in the target's
 folder, so ``os.replace`` is an atomic rename on the same file system; its data is
 flushed to disk (``fsync``) before the rename, and the folder entry after it.
 """

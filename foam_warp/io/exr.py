@@ -1,4 +1,4 @@
-"""OpenEXR files of the projection maps and false-colour PNG previews (DESIGN.md section 5).
+"""OpenEXR files of the projection maps and false-colour PNG previews (docs/design.md#outputs).
 
 ``maps/NNNN.exr`` holds float32 channels Z, D, Zstar, Dstar, F, C and M of one frame
 (NNNN = frame number = USD time code), the 4x4 projection-view matrix P as an M44d
@@ -10,7 +10,7 @@ PNG store the top scanline first, so rows are flipped on writing, and flipped ba
 ``read_maps``: viewers show the image upright and readers get the maps' own indexing.
 
 OpenEXR's Python binding writes non-contiguous arrays as garbage without an error,
-rejects float64 and mutates the header dict it is given (DESIGN.md section 7): every
+rejects float64 and mutates the header dict it is given (docs/design.md#known-traps): every
 channel goes through ``np.ascontiguousarray(..., np.float32)`` and each file gets a
 fresh header. Files are written under a temporary name and renamed.
 """

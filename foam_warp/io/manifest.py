@@ -2,7 +2,7 @@
 
 ``run.json`` is a small summary (resolved scene, hash, versions, device, the files the run
 writes, per-stage timings and solver totals), written atomically when the run starts and
-when it ends (DESIGN.md section 5). ``frames.jsonl`` holds one JSON object per line, one line
+when it ends (docs/design.md#run-records). ``frames.jsonl`` holds one JSON object per line, one line
 per complete frame, appended as each frame's files are complete: its cost does not grow with
 the frame count. An append is not a rename: a process killed in the middle of one leaves a
 torn last line, which :func:`read_records` skips (the frame it described is not complete).

@@ -1,6 +1,6 @@
 """USD cache of a run: a root layer, a topology layer and one value-clip layer per frame.
 
-Layout written under ``out_dir`` (DESIGN.md section 5 and the USD traps of section 7)::
+Layout written under ``out_dir`` (docs/design.md#usd-layout and #known-traps)::
 
     <name>.usda             root: stage metadata (upAxis Y, metersPerUnit 1, defaultPrim
                             /World, timeCodesPerSecond = framesPerSecond = fps, start time

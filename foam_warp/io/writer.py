@@ -1,4 +1,4 @@
-"""Writing beside the simulation: host snapshots of a frame and one writer thread (DESIGN.md section 5).
+"""Writing beside the simulation: host snapshots of a frame and one writer thread (docs/design.md#writer-threads-and-layer-workers).
 
 The frame loop copies what a frame writes (particles, maps, the preview image) from the device
 into one of two preallocated host snapshots (:class:`HostSnapshots`; pinned memory on CUDA, so

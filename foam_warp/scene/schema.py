@@ -1,4 +1,4 @@
-"""The scene file schema (DESIGN.md section 4): strict pydantic models, one per section (the
+"""The scene file schema (docs/scenes.md): strict pydantic models, one per section (the
 solids, emitters and forces, and their motion, in ``objects``; the value types in ``fields``).
 
 Strict means: unknown keys are errors, a number is never read from a string (an int is
@@ -200,7 +200,7 @@ _Lifetime = Annotated[float, Field(ge=MIN_DURATION, le=MAX_TIME)]
 
 class FoamConfig(StrictModel):
     """Foam emission (Eq 12 and the Weber number as smooth ramps, a rate per area and time) and
-    foam particle dynamics. The defaults need no per-scene tuning (README, "Foam")."""
+    foam particle dynamics. The defaults need no per-scene tuning (docs/design.md#foam-emission)."""
 
     enabled: bool = Field(True, description="simulate foam")
     every_step: bool = Field(False, description="build maps and emit foam every step instead of every frame")

@@ -1,7 +1,7 @@
 """Reading YAML for scene files: YAML 1.2 scalars, bounded size, no duplicate keys.
 
 PyYAML's SafeLoader follows YAML 1.1: it reads ``1e-5`` as a string, ``on``/``no`` as
-booleans and keeps the last of duplicate keys (DESIGN.md section 7). ``SceneLoader``
+booleans and keeps the last of duplicate keys (docs/design.md#known-traps). ``SceneLoader``
 resolves plain scalars as YAML 1.2's core schema does instead (decimal integers, floats
 with or without a dot, ``true``/``false``, ``null``), and duplicate keys are rejected with
 their line numbers.

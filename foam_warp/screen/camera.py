@@ -1,6 +1,6 @@
 """The projection camera of the screen-space maps (Kim & Kim 2022, Eq 1-2 and 9-10).
 
-Conventions (DESIGN.md section 3):
+Conventions (docs/design.md#conventions):
 
 - The screen has ``W x H = (Nx*h) x (Ny*h)`` pixels for ``screen.resolution = [Nx, Ny]``
   map nodes spaced ``h = screen.spacing`` pixels apart. Map node (i, j) sits at pixel

@@ -1,8 +1,9 @@
 """The pressure solver's conjugate gradient loop over the fused kernels of ``kernels/pcg.py``.
 
-DESIGN.md section 3 asks for ``warp.optim.linear.cg`` with ``LinearOperator``s. That solver runs
-separate kernels for every dot product, axpy and operator application (about 7 launches and 2
-passes over each vector per iteration beyond the preconditioner); here each dot product is fused
+The founding brief (docs/design.md#departures-from-the-founding-brief) asked for
+``warp.optim.linear.cg`` with ``LinearOperator``s. That solver runs separate kernels for every
+dot product, axpy and operator application (about 7 launches and 2 passes over each vector per
+iteration beyond the preconditioner); here each dot product is fused
 into the kernel that produces its operands, 4 launches plus a one-thread check per iteration,
 with the same iteration, stopping rule and statistics (see ``kernels/pcg.py``).
 """

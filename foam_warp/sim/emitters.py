@@ -2,7 +2,7 @@
 
 ``seed_blocks`` fills the ``fluid.blocks`` once at build time (NumPy, jittered), leaving out what
 lies inside a solid and saying so in one warning; ``EmitterSet`` wraps the device emitters of
-``kernels/emitters.py`` (``EmitterConfig`` of DESIGN.md section 4).
+``kernels/emitters.py`` (``EmitterConfig`` of docs/scenes.md).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rigid motions of solids and emitters (``MotionConfig``, DESIGN.md section 4): the device struct
+"""Rigid motions of solids and emitters (``MotionConfig``, docs/scenes.md): the device struct
 of ``kernels/motion.py`` and the same formulas evaluated on the host (USD transforms, checks).
 
 Conventions: quaternions are (x, y, z, w); a keyframe's ``rotation_deg`` is an XYZ Euler

@@ -184,7 +184,7 @@ class MultigridPreconditioner:
 
 
 class PressureSolver:
-    """Projects MAC face velocities onto divergence-free fields (DESIGN.md section 3, Pressure).
+    """Projects MAC face velocities onto divergence-free fields (docs/design.md#stages).
 
     ``config`` is any object with ``preconditioner`` ("jacobi" | "mg"), ``tolerance`` (relative
     residual |b - A p| / |b| at which CG stops) and ``max_iterations``

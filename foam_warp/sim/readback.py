@@ -1,4 +1,4 @@
-"""The frame's statistics in one device allocation, read back in one copy (DESIGN.md section 2).
+"""The frame's statistics in one device allocation, read back in one copy (docs/design.md#graphs-and-readbacks).
 
 The water's counters (``Solver.frame_stats``), the blow-up guard's health and the foam's counters
 are small device arrays that the frame loop reads once per frame. :class:`Readback` carves them

@@ -1,7 +1,7 @@
 """Kinematic solids of a scene: shapes, boundary conditions and push-out.
 
 The device side lives in ``kernels/boundary.py``; this module turns ``SolidConfig`` entries
-(DESIGN.md section 4) into its ``SolidParams`` struct, their motions through
+(docs/scenes.md) into its ``SolidParams`` struct, their motions through
 ``foam_warp.sim.motion`` (which also evaluates them on the host for USD transforms).
 
 Conventions: a cylinder's ``axis`` (default y) is its local y axis turned onto that direction;

@@ -1,4 +1,4 @@
-"""The FLIP water solver: steps 1-4 of the paper's Algorithm 1 (DESIGN.md section 1).
+"""The FLIP water solver: steps 1-4 of the paper's Algorithm 1 (docs/design.md#the-frame).
 
 One step of ``dt`` runs ``n`` equal substeps, ``n = ceil(dt * max_speed / (cfl * dx))`` clamped to
 [1, 64], decided on the device (``kernels/substeps.py``) from a device reduction of the particle
