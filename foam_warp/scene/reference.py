@@ -17,7 +17,6 @@ differs from what this module generates.
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
