@@ -50,9 +50,10 @@ PAPER = {
     "fluid_solid": {"source": "Table 4, row 22B", "water": 1.2e6, "foam_max": 1_683_396, "foam_avg": 674_976},
 }
 """The paper's figures per scene, and what our network run is checked against."""
-FIG_FRAMES = {"two_boxes": (20, 130), "rotating_emitter": (50, 140), "tornado": (60, 150),
+FIG_FRAMES = {"two_boxes": (20, 130), "rotating_emitter": (50, 140), "tornado": (123, 174),
               "u_corridor": (60, 140), "fluid_solid": (40, 120)}
-"""Preview frames: Fig 13 (two boxes) and Fig 14 (rotating emitter) name theirs; Figs 16 and 22 do not."""
+"""Preview frames: Figs 13 (two boxes), 14 (rotating emitter) and 15 (tornado) name theirs; Figs 16
+(U corridor) and 22 (fluid-solid) do not."""
 
 
 def checks(scene: str, water: int, net: dict) -> list[dict]:
