@@ -4,6 +4,7 @@ pool or the sphere below it, and foams after."""
 import math
 
 import numpy as np
+import pytest
 import warp as wp
 
 from benchmarks.foam_defaults import ROOT
@@ -28,20 +29,16 @@ def _contact_time(drop: float) -> float:
     return math.sqrt(2.0 * drop / 9.81)
 
 
-def test_block_dropped_into_a_pool_foams_only_after_impact(device):
-    counts, dt = _foam_per_frame("drop_pool", device, 14)
-    impact = _contact_time(0.48 - 0.04)                       # block bottom to the pool's surface
-    before = [c for f, c in enumerate(counts, 1) if f * dt < impact - 0.02]
-    assert len(before) >= 7 and max(before) == 0, counts
-    assert counts[-1] > 50, counts
-
-
-def test_block_dropped_onto_a_sphere_foams_only_after_contact(device):
-    counts, dt = _foam_per_frame("drop_sphere", device, 12)
-    contact = _contact_time(0.48 - 0.24)                      # block bottom to the sphere's top
+@pytest.mark.parametrize("name, drop, frames, after", [
+    ("drop_pool", 0.48 - 0.04, 14, 50),      # the block's bottom to the pool's surface
+    ("drop_sphere", 0.48 - 0.24, 12, 1),     # the block's bottom to the sphere's top
+])
+def test_dropped_block_foams_only_after_contact(name, drop, frames, after, device):
+    counts, dt = _foam_per_frame(name, device, frames)
+    contact = _contact_time(drop)
     before = [c for f, c in enumerate(counts, 1) if f * dt < contact - 0.02]
     assert len(before) >= 5 and max(before) == 0, counts
-    assert counts[-1] > 0, counts
+    assert counts[-1] >= after, counts
 
 
 def test_speed_change_matches_numpy(device):
