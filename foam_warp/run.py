@@ -149,6 +149,11 @@ def _run(args) -> int:
 
         sim = Simulation(scene, scene_path=Path(args.scene), device=device, resume_frame=resume_frame,
                          profile=args.profile)
+        if resume_frame is not None:   # said once the checkpoint has passed its checks and is restored
+            from .checkpoint import checkpoint_path
+
+            print(f"resuming from frame {resume_frame} ({checkpoint_path(out_dir, resume_frame).relative_to(out_dir)})",
+                  file=sys.stderr)
     from tqdm import tqdm
 
     with tqdm(total=scene.time.frames, initial=sim.frame, desc=scene.name, unit="frame", dynamic_ncols=True) as bar:
@@ -204,9 +209,8 @@ def _cache_overrides(cache) -> list[tuple[str, str]]:
 
 
 def _prepare(scene, args) -> int | None:
-    """``io.outdir.prepare``, and for a resume the frame it restarts from, said on stderr. The run
-    may have planned fewer frames than ``scene`` (``--frames N`` extends it)."""
-    from .checkpoint import checkpoint_path
+    """``io.outdir.prepare``, and for a resume the frame it restarts from. The run may have
+    planned fewer frames than ``scene`` (``--frames N`` extends it)."""
     from .io.manifest import summary_value
     from .io.outdir import earlier_run, prepare
 
@@ -222,7 +226,6 @@ def _prepare(scene, args) -> int | None:
         raise UserError(f"time.frames: --resume: the run in {out_dir} is checkpointed at frame {frame} and "
                         f"time.frames is {scene.time.frames}, so nothing is left to simulate; pass --frames N "
                         f"above {frame} to extend it")
-    print(f"resuming from frame {frame} ({checkpoint_path(out_dir, frame).relative_to(out_dir)})", file=sys.stderr)
     return frame
 
 
