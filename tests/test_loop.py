@@ -163,8 +163,10 @@ def test_resume_needs_an_earlier_run_with_a_checkpoint(tmp_path):
     assert r.returncode == 2 and "frame 3 " in r.stderr and "is missing" in r.stderr, r.stderr
 
 
-@pytest.mark.parametrize("strength", [1e10, 1e20])
+@pytest.mark.parametrize("strength", [3000.0, -3000.0])
 def test_blow_up_stops_with_exit_code_3(tmp_path, strength):
+    """A vortex at the largest strength the scene bounds admit (its peak acceleration about
+    1e6 m/s^2) throws the water past the blow-up bound in the first frame."""
     (tmp_path / "tank.yaml").write_text(TANK.replace("frames: 6", "frames: 8") + (
         f"forces: [{{type: vortex, center: [0.25, 0.1, 0.25], axis: [0, 1, 0], strength: {strength}}}]\n"))
     r = cli("tank.yaml", "--device", "cpu", "--out", "run", cwd=tmp_path)
