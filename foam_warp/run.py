@@ -51,8 +51,15 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     tqdm.write(f"warning: {message}", file=sys.stderr)   # above the progress bar, if one is drawn
 
 
+class _Parser(argparse.ArgumentParser):
+    """Command-line mistakes in one line, like every other input mistake (exit code 2)."""
+
+    def error(self, message):
+        self.exit(EXIT_USER_ERROR, f"error: {self.prog}: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m foam_warp.run",
+    parser = _Parser(prog="python -m foam_warp.run",
                                      description="Simulate a foam_warp scene and write its USD cache.")
     parser.add_argument("scene", help="scene file (YAML), e.g. scenes/dam_break.yaml")
     parser.add_argument("--device", default="auto", help="auto (default: cuda:0 if present, else cpu) | cpu | cuda | cuda:N")

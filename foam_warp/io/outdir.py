@@ -59,10 +59,13 @@ def prepare(scene, overwrite: bool, resume: bool) -> int | None:
         raise UserError("--overwrite and --resume exclude each other")
     if os.path.lexists(out_dir) and not out_dir.is_dir():
         raise UserError(f"output.dir: {out_dir} exists and is not a folder")
-    for name in RUN_FOLDERS:   # the run writes into these: never through a link
+    for name in RUN_FOLDERS:   # the run writes into these: never through a link, never onto a file
         if (out_dir / name).is_symlink():
             raise UserError(f"output.dir: {out_dir / name} is a link (to {os.readlink(out_dir / name)}); "
                             "foam_warp writes and removes files there only in a real folder")
+        if os.path.lexists(out_dir / name) and not (out_dir / name).is_dir():
+            raise UserError(f"output.dir: {out_dir / name} is a file, where the run writes a folder of that name; "
+                            "move it away")
     if resume:
         doc = earlier_run(out_dir)
         if doc is None:
