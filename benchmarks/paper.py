@@ -258,15 +258,29 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=None, help="frames per run (default: the scene's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "paper_reproduction.json"))
+    p.add_argument("--merge", nargs="+", metavar="JSON",
+                   help="run nothing: merge the scenes of earlier results into --out and redraw its tables and plots")
     args = p.parse_args(argv)
-    import warp as wp
+    from foam_warp.io.atomic import atomic_write_json, atomic_write_text
 
-    from foam_warp.io.atomic import atomic_write_json
-
-    wp.config.log_level = wp.LOG_WARNING
     out = Path(args.out)
     folder = out.with_name("paper")
     folder.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        import json
+
+        docs = [json.loads(Path(m).read_text()) for m in args.merge]
+        results = {k: v for d in docs for k, v in d["scenes"].items()}
+        results = {k: results[k] for k in SCENES if k in results}
+        device = " + ".join(sorted({d["device"] for d in docs}))
+        atomic_write_json(out, {"device": device, "overrides": docs[0]["overrides"], "scenes": results})
+        plot(results, folder)
+        atomic_write_text(out.with_suffix(".md"), markdown(results, device))
+        print(out)
+        return 0
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
     log = (lambda s: print(s, file=sys.stderr, flush=True))
     results = {}
     for name in args.scenes:
@@ -277,8 +291,6 @@ def main(argv=None) -> int:
             log(f"{c['check']}: {c['value']:,.3g} in [{c['target'][0]:,.3g}, {c['target'][1]:,.3g}]: "
                 f"{'yes' if c['pass'] else 'NO'}")
     plot(results, folder)
-    from foam_warp.io.atomic import atomic_write_text
-
     atomic_write_text(out.with_suffix(".md"), markdown(results, f"{args.device} ({wp.get_device(args.device).name})"))
     print(out)
     return 0
