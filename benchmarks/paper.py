@@ -250,6 +250,39 @@ def markdown(results: dict, device: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def montage(results: dict, folder: Path) -> Path | None:
+    """The later figure frame of every scene's previews, tiled three a row (``paper/previews.png``)."""
+    from PIL import Image
+
+    tiles = []
+    for name in results:
+        path = folder / f"{name}_{FIG_FRAMES[name][1]:04d}.png"
+        if path.is_file():
+            tiles.append(np.asarray(Image.open(path).convert("RGB")))
+    if not tiles:
+        return None
+    cropped = []
+    for t in tiles:   # each tile cut to what the camera shows of the water, with a margin
+        ys, xs = np.nonzero(t.max(axis=2) > 8)
+        if ys.size:
+            m = 12
+            t = t[max(ys.min() - m, 0):ys.max() + m, max(xs.min() - m, 0):xs.max() + m]
+        cropped.append(t)
+    h, w = max(t.shape[0] for t in cropped), max(t.shape[1] for t in cropped)
+    tiles = []
+    for t in cropped:
+        pad = np.zeros((h, w, 3), np.uint8)
+        y0, x0 = (h - t.shape[0]) // 2, (w - t.shape[1]) // 2
+        pad[y0:y0 + t.shape[0], x0:x0 + t.shape[1]] = t
+        tiles.append(pad)
+    cols = min(3, len(tiles))
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % cols)
+    rows = [np.concatenate(tiles[i:i + cols], axis=1) for i in range(0, len(tiles), cols)]
+    out = folder / "previews.png"
+    Image.fromarray(np.concatenate(rows, axis=0)).save(out)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.paper", description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda:0")
@@ -275,6 +308,7 @@ def main(argv=None) -> int:
         device = " + ".join(sorted({d["device"] for d in docs}))
         atomic_write_json(out, {"device": device, "overrides": docs[0]["overrides"], "scenes": results})
         plot(results, folder)
+        montage(results, folder)
         atomic_write_text(out.with_suffix(".md"), markdown(results, device))
         print(out)
         return 0
@@ -291,6 +325,7 @@ def main(argv=None) -> int:
             log(f"{c['check']}: {c['value']:,.3g} in [{c['target'][0]:,.3g}, {c['target'][1]:,.3g}]: "
                 f"{'yes' if c['pass'] else 'NO'}")
     plot(results, folder)
+    montage(results, folder)
     atomic_write_text(out.with_suffix(".md"), markdown(results, f"{args.device} ({wp.get_device(args.device).name})"))
     print(out)
     return 0
