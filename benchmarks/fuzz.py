@@ -44,8 +44,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from . import fuzz_cases
-from .fuzz_cases import BASE_RUN, BASE_SCENE, BASE_TEXT, EXITS, FAMILIES, USER_FILE, Case, Context
+from .fuzz_cases import FAMILIES, generate
+from .fuzz_cases.common import (BASE_RUN, BASE_SCENE, BASE_TEXT, CHECKPOINT, EXITS, USER_FILE, Case, Context,
+                                 write_files)
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "benchmarks" / "results" / "fuzz.json"
@@ -238,7 +239,7 @@ def run_case(index: int, case: Case, work: Path, ctx: Context, timeout: float, k
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
     rng = random.Random(f"setup:{index}:{case.variant}")
-    fuzz_cases.write_files(folder, case.files)
+    write_files(folder, case.files)
     result = {"case": f"{index:04d}-{case.family}", "family": case.family, "variant": case.variant,
               "expect": case.expect, "folder": str(folder)}
     args = command_line(case)
@@ -268,7 +269,7 @@ def make_base(work: Path, timeout: float) -> Path:
     (base / BASE_SCENE).write_text(BASE_TEXT)
     code, _, err, _ = cli([BASE_SCENE, "--device", "cpu", "--out", BASE_RUN], base, max(timeout, 600))
     run = base / BASE_RUN
-    if code != 0 or not (run / fuzz_cases.CHECKPOINT).is_file():
+    if code != 0 or not (run / CHECKPOINT).is_file():
         raise SystemExit(f"fuzz: the base run failed (exit {code}): {err[-800:]}")
     return run
 
@@ -305,7 +306,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from tqdm import tqdm
 
-    cases = fuzz_cases.generate(args.cases, args.seed)
+    cases = generate(args.cases, args.seed)
     if args.families:
         wanted = set(args.families.split(","))
         unknown = wanted - set(FAMILIES)
