@@ -202,16 +202,15 @@ def _resumed_scene(scene_file, scene, overrides):
 
 def _cache_overrides(cache) -> list[tuple[str, str]]:
     """What a foam re-run takes from the water cache's scene: the sections that decide the water
-    and ``time``, its frames cut to those the cache holds."""
+    and ``time``, its frames cut to those the cache's root names (a run that stopped early names
+    its last complete frame; a frame it names but lacks is refused by ``WaterCache.check``)."""
     from .foam.rerun import WATER_SECTIONS
 
     sections = {k: cache.resolved[k] for k in (*WATER_SECTIONS, "time") if k in cache.resolved}
     time = sections.get("time")
     if isinstance(time, dict) and isinstance(time.get("frames"), int):
-        held = 0
-        while held < time["frames"] and (held + 1) in cache.frames and cache.frames[held + 1].is_file():
-            held += 1
-        sections["time"] = {**time, "frames": held or time["frames"]}
+        named = max((f for f in cache.frames if f <= time["frames"]), default=0)
+        sections["time"] = {**time, "frames": named or time["frames"]}
     return _as_overrides(sections, "--water-from")
 
 
