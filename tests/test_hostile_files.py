@@ -74,10 +74,10 @@ def contents(folder: Path) -> dict[str, str]:
 def one_error(result, code: int) -> str:
     """The error line of a run that ended with ``code``; checks it is the only one and the last
     (before it a mid-run failure may have drawn the progress bar; Warp's note on a machine
-    without a CUDA driver is not foam_warp's)."""
+    without a CUDA driver is not foam_warp's; a resume says where it restarts before its checks)."""
     assert result.returncode == code, result.stderr
     assert "Traceback" not in result.stderr, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("Warp CUDA warning")]
+    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith(("Warp CUDA warning", "resuming from frame "))]
     errors = [line for line in lines if line.startswith("error: ")]
     assert len(errors) == 1 and lines[-1] == errors[0], result.stderr
     if code == 2:
@@ -156,10 +156,13 @@ def _set(work: Path, key: str, value) -> None:
     (True, "host.frame", -7, "host.frame: -7 is outside the run's frames [0, 3]"),
     (False, "host.frame", 1, "host.frame: 1 is not the frame the file's name says"),
     (False, "water.particle_v", np.nan, "water.particle_v: 1 of 1227 values are not finite"),
-    (False, "foam.foam.foam_count", 5, "foam.foam.foam_count: is 5, but foam.foam.foam_x holds 0 entries"),
-    (False, "foam.triangles.tri_count", -1, "foam.triangles.tri_count: -1 is outside [0, "),
+    (False, "foam.foam_count", 5, "foam.foam_count: is 5, but foam.foam_x holds 0 entries"),
+    (False, "triangles.tri_count", -1, "triangles.tri_count: -1 is outside [0, "),
+    (False, "format", "foam_warp.checkpoint/1",
+     "format: the checkpoint has format 'foam_warp.checkpoint/1'; this version reads foam_warp.checkpoint/2 only"),
+    (False, "maps.depth_f", -np.inf, "maps.depth_f: 1 of "),
 ], ids=["count_past_capacity", "negative_frame", "frame_not_the_name", "nan_velocity", "count_without_particles",
-        "negative_count"])
+        "negative_count", "other_version", "depth_minus_inf"])
 def test_damaged_checkpoint_is_refused(work, main, process, key, value, words):
     _set(work, key, value)
     before = contents(work / "run")

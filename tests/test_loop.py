@@ -72,7 +72,7 @@ def test_resume_after_kill_equals_the_uninterrupted_run(tmp_path, device):
     at = {r["frame"]: r for r in records(run)}[checkpoint]
     with np.load(run / "checkpoints" / f"{checkpoint:04d}.npz") as data:   # particle arrays: live heads only
         assert len(data["water.particle_x"]) == at["particles"]
-        assert len(data["foam.foam.foam_x"]) == len(data["foam.foam.foam_id"]) == at["foam"]["foam_count"]
+        assert len(data["foam.foam_x"]) == len(data["foam.foam_id"]) == at["foam"]["foam_count"]
 
     resumed = cli(*args, "--out", "run", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr

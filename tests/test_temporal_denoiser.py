@@ -111,7 +111,8 @@ def _temporal_checkpoint(tmp_path):
 def test_resume_restores_the_temporal_state(tmp_path):
     """A run resumed from a checkpoint continues the temporal denoiser exactly (CPU: bitwise);
     without the saved state the next frames would differ."""
-    from foam_warp.checkpoint import host_state, restore, simulation_arrays, write_checkpoint
+    from foam_warp.checkpoint import restore, write_checkpoint
+    from foam_warp.sim_state import SimState
     from foam_warp.scene.loader import load_scene
     from foam_warp.simulation import Simulation
 
@@ -124,15 +125,13 @@ def test_resume_restores_the_temporal_state(tmp_path):
         return Simulation(scene, scene_path=REPO / "scenes" / "dam_break.yaml", device="cpu", write_outputs=False)
 
     ref = sim()
-    assert "denoiser.prev_D" in simulation_arrays(ref)
+    assert "denoiser.prev_D" in SimState(ref).arrays
     accel = []
     for f in range(6):
         ref.advance_frame()
         accel.append(ref.screen.maps.accel_f.numpy().copy())
         if f == 2:
-            state = {k: a.numpy().copy() for k, a in simulation_arrays(ref).items()}
-            state.update(host_state(ref))
-            path = write_checkpoint(tmp_path / "out", 3, state)
+            path = write_checkpoint(tmp_path / "out", 3, SimState(ref).numpy())
     resumed = sim()
     restore(resumed, path)
     cut = sim()

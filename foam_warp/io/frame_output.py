@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim_state import FOAM_KINDS as SIM_FOAM_KINDS
 from .exr import MAP_CHANNELS
 from .manifest import RECORDS, append_record, keep_records
 from .writer import BackgroundWriter, HostSnapshots
@@ -41,7 +42,7 @@ from .writer import BackgroundWriter, HostSnapshots
 MAX_LAYER_WORKERS = 8
 """Most worker processes writing USD frame layers on CUDA (see the module docstring and
 :func:`layer_workers`)."""
-FOAM_KINDS = ["spray", "surface_foam", "bubble"]
+FOAM_KINDS = SIM_FOAM_KINDS
 """USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
 WATER_ARRAYS = ("positions", "velocities", "ids", "accelerations")
 """Water arrays of a frame, by ``write_frame_layer``'s key (snapshot ``water.<key>``; sources:
@@ -247,20 +248,21 @@ class FrameOutputs:
         """Snapshots the whole state of the simulation at frame ``record["frame"]`` (the current
         one; particle arrays up to their live counts) into the checkpoint's host memory and
         queues it (:mod:`foam_warp.checkpoint`); waits while the previous checkpoint is still being saved."""
-        from ..checkpoint import host_state, live_counts, simulation_arrays
+        from ..sim_state import SimState
 
-        arrays = simulation_arrays(self.sim)
+        state = SimState(self.sim)
+        arrays = state.arrays
         if self._ckpt_writer is None:
             self._ckpt_snapshots = HostSnapshots(arrays, self.device, slots=1)
             self._ckpt_writer = BackgroundWriter(depth=1, name="foam_warp-checkpoint")
         snap = self._ckpt_snapshots.acquire(self._ckpt_writer)
         try:
-            counts = live_counts(self.sim, arrays, record)
+            counts = state.live_counts(record)
             snap.fill({k: (a, counts.get(k)) for k, a in arrays.items()}, self.device)
         except BaseException:
             self._ckpt_snapshots.release(snap)
             raise
-        self._ckpt_writer.submit(self._save_checkpoint, self.sim.frame, snap, host_state(self.sim),
+        self._ckpt_writer.submit(self._save_checkpoint, self.sim.frame, snap, state.host(),
                                  on_done=lambda: self._ckpt_snapshots.release(snap))
 
     def _save_checkpoint(self, frame: int, snap, scalars: dict) -> None:
