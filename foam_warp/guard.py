@@ -27,6 +27,7 @@ import numpy as np
 
 from .kernels import health as health_kernels
 from .sim.solver import MAX_SUBSTEPS
+from .statistics import Health
 
 SPEED_FACTOR = 10.0
 QUANTITIES = {"water": "positions, velocities or accelerations", "foam": "positions or velocities"}
@@ -102,13 +103,11 @@ class BlowUpGuard:
             health_kernels.particle_health(f.foam_x, f.foam_v, f.foam_count, 2, self.health)
         self.readback.mark()
 
-    def read(self) -> dict:
+    def read(self) -> Health:
         """The measured health, from the frame's one readback copy (``solver.readback``) when it
         was taken after :meth:`measure`; otherwise one copy now (a synchronisation point)."""
         self.readback.fetch()
-        h = self.readback.host(self.health)
-        return {"max_water_speed": float(h[0]), "water_nonfinite": bool(h[1] > 0),
-                "max_foam_speed": float(h[2]), "foam_nonfinite": bool(h[3] > 0)}
+        return Health.from_host(self.readback.host(self.health))
 
     def check(self, record: dict) -> None:
         """Raises :class:`BlowUp` for a frame ``record`` (with :meth:`read`'s keys) that blew up;

@@ -42,6 +42,7 @@ from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
 from .sim_state import FOAM_KINDS  # noqa: F401 - re-exported
 from .stage_clock import StageClock
+from .statistics import FrameStats
 
 
 
@@ -86,6 +87,9 @@ class Simulation:
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
                                     self.solver.forces, self.solver.scratch, self.device, with_fields=self.foam is not None)
 
+        self.writes_curvature = write_outputs and bool(scene.output.maps)
+        """Step 7's F* is made only for the maps it is written to: the emission reads the crest
+        curvature instead (docs/design.md#foam-emission)."""
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = steps_per_frame(scene.time)
         self.step_dt = self.frame_dt / self.steps_per_frame
@@ -135,8 +139,9 @@ class Simulation:
                 self.denoiser(self.screen.maps, self.camera)
             else:
                 self.screen.filter(self.scene.denoiser.kind)
-        with self.clock("curvature"):
-            self.screen.curvature()
+        if self.writes_curvature:
+            with self.clock("curvature"):
+                self.screen.curvature()
         if self.foam is not None:
             with self.clock("foam_emit"):
                 self.foam.emit(self.screen.maps, self.foam_water.fields, key, elapsed, self.step_dt,
@@ -196,23 +201,13 @@ class Simulation:
         wall_ms = (time.perf_counter() - t0) * 1e3
         self.clock.flush()  # resolves this frame's events: only now is its flip_step time known
         flip_ms = self.clock.total_ms.get("flip_step", 0.0) - flip_ms_before
-        record = {
-            "frame": self.frame,
-            "time": self.frame * self.frame_dt,
-            "wall_ms": wall_ms,
-            "ms_per_step": wall_ms / self.steps_per_frame,
-            "flip_ms_per_step": flip_ms / self.steps_per_frame,  # the water step alone (steps 1-4)
-            "particles": int(stats["particle_count"]),
-            "substeps": stats["substeps"],
-            "pressure_iterations": [int(i) for i in stats["pressure_iterations"]],
-            "pressure_residuals": [float(r) for r in stats["pressure_residuals"]],
-            "pressure_failures": int(stats["failed_solves"]),
-            "emitted": int(stats["emitted"]),
-            "dropped": int(stats["dropped"]),
-            **self.guard.read(),
-        }
-        if self.foam is not None:
-            record["foam"] = self.foam.frame_stats()
+        record = FrameStats(
+            frame=self.frame, time=self.frame * self.frame_dt, wall_ms=wall_ms,
+            ms_per_step=wall_ms / self.steps_per_frame,
+            flip_ms_per_step=flip_ms / self.steps_per_frame,   # the water step alone (steps 1-4)
+            water=stats, health=self.guard.read(),
+            foam=self.foam.frame_stats() if self.foam is not None else None,
+        ).record()
         if self.frame == 1:
             message = self._first_frame_warning(record)
             if message:

@@ -236,6 +236,15 @@ def compact_foam(alive, slot, foam: tuple, scratch: tuple, foam_count, expired_t
     wp.launch(copy_live_kernel, dim=capacity, inputs=[foam_count, *scratch], outputs=[*foam], device=device)
 
 
+STATS_KEYS = (
+    "foam_count", "foam_triangles", "foam_requested", "foam_emitted", "foam_dropped_total",
+    "foam_emitted_total", "foam_expired_total", "foam_spray", "foam_surface", "foam_bubble",
+)
+"""The foam counters ``gather_stats`` packs, in order (``statistics.FoamStats`` reads them by name)."""
+KIND_SLOTS = wp.constant(STATS_KEYS.index("foam_spray"))
+"""The first of the per-kind counts, one slot per kind in kind order."""
+
+
 @wp.kernel
 def gather_stats_kernel(
     foam_count: wp.array[wp.int32],
@@ -250,7 +259,7 @@ def gather_stats_kernel(
         stats[2 + k] = emission_stats[k]
     stats[6] = expired_total[0]
     for k in range(3):
-        stats[7 + k] = wp.int64(0)
+        stats[KIND_SLOTS + k] = wp.int64(0)
 
 
 @wp.kernel
@@ -258,13 +267,9 @@ def count_kinds_kernel(foam_count: wp.array[wp.int32], foam_kind: wp.array[wp.in
     i = wp.tid()
     if i >= foam_count[0]:
         return
-    wp.atomic_add(stats, 7 + foam_kind[i], wp.int64(1))
+    wp.atomic_add(stats, KIND_SLOTS + foam_kind[i], wp.int64(1))
 
 
-STATS_KEYS = (
-    "foam_count", "foam_triangles", "foam_requested", "foam_emitted", "foam_dropped_total",
-    "foam_emitted_total", "foam_expired_total", "foam_spray", "foam_surface", "foam_bubble",
-)
 
 
 def gather_stats(foam_count, foam_kind, tri_count, emission_stats, expired_total, stats) -> None:

@@ -3,16 +3,18 @@
 ``count_covered`` adds the map nodes some water covers into a counter of the same readback (the
 first frame's check that the camera sees water).
 
-Layout of ``out`` (float64; every counter is an integer below 2^53 or a float32, so exact):
-``[particle_count, emitted, dropped, steps, solves, missed]`` (``HEADER`` entries), then the
-``R`` substep counts of the step record, then the pressure record's ``P`` iterations, ``P``
-relative residuals and ``P`` convergence flags.
+Layout of ``out`` (float64; every counter is an integer below 2^53 or a float32, so exact): the
+``HEADER_KEYS`` counters, then the ``R`` substep counts of the step record, then the pressure
+record's ``P`` iterations, ``P`` relative residuals and ``P`` convergence flags; :func:`unpack`
+reads them back by name.
 """
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-HEADER = 6
+HEADER_KEYS = ("particle_count", "emitted", "dropped", "steps", "solves", "missed")
+"""The counters at the head of ``out``, in the order ``gather_kernel`` writes them."""
+HEADER = len(HEADER_KEYS)
 
 
 @wp.kernel
@@ -50,6 +52,16 @@ def gather_kernel(
 def size(steps: int, solves: int) -> int:
     """Length of ``out`` for a step record of ``steps`` and a pressure record of ``solves`` entries."""
     return HEADER + steps + 3 * solves
+
+
+def unpack(host, steps: int, solves: int) -> dict:
+    """The parts of a host copy of ``out`` (of a step record of ``steps`` and a pressure record of
+    ``solves`` entries) by name: the ``HEADER_KEYS`` counters as ints, and the record arrays
+    ``substeps``, ``iterations``, ``residuals`` and ``converged``."""
+    body = host[HEADER:]
+    r, p = steps, solves
+    return {**{k: int(v) for k, v in zip(HEADER_KEYS, host[:HEADER])}, "substeps": body[:r],
+            "iterations": body[r:r + p], "residuals": body[r + p:r + 2 * p], "converged": body[r + 2 * p:]}
 
 
 def gather(particle_count, emit_total, emit_dropped, step_count, step_substeps, solve_count, solve_missed,

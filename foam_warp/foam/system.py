@@ -19,6 +19,7 @@ import warp as wp
 
 from foam_warp.foam.state import FoamState, TriangleState
 from foam_warp.kernels import foam_advect, foam_emit, marching_squares
+from foam_warp.statistics import FoamStats
 
 AIR_DRAG = 1.0
 """Linear drag rate of spray against still air, 1/s (terminal speed |g| / AIR_DRAG, 9.8 m/s)."""
@@ -204,7 +205,7 @@ class FoamSystem:
         self.readback.mark()
         self._gathered = True
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self) -> FoamStats:
         """Foam counters of the frame (see ``foam_advect.STATS_KEYS``), gathered now unless
         :meth:`gather_stats` ran since the last call. Synchronisation point: one readback copy,
         none when the frame's copy (``Solver.frame_stats``, sharing ``readback``) came after the gathering."""
@@ -212,7 +213,7 @@ class FoamSystem:
             self.gather_stats()
         self.readback.fetch()
         self._gathered = False
-        return {k: int(v) for k, v in zip(foam_advect.STATS_KEYS, self.readback.host(self._stats))}
+        return FoamStats.from_host(foam_advect.STATS_KEYS, self.readback.host(self._stats))
 
     def host_arrays(self) -> dict:
         """Live foam as NumPy arrays, for scripts and tests (the frame loop's writer takes its own

@@ -24,6 +24,7 @@ import numpy as np
 import warp as wp
 
 from ..kernels import advect, frame_stats, g2p, substeps
+from ..statistics import WaterStats
 from .emitters import EmitterSet, seed_blocks
 from .forces import BodyForces
 from .graph import GraphCache
@@ -207,39 +208,30 @@ class FlipSolver:
             self.solids.wall_margin, self.substep_dt, w.particle_x,
         )
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self) -> WaterStats:
         """Statistics since the last call. Synchronisation point (once per frame): the particle
         count, the emitter totals, the substep and pressure records are gathered on the device
         (``kernels/frame_stats.py``) and read back in one copy of ``readback``, which brings
         whatever else was gathered into it (the guard's health, the foam's counters) along.
 
-        Keys: ``time`` (s), ``particle_count``, ``capacity``, ``substeps`` (per step),
-        ``pressure_iterations`` and ``pressure_residuals`` (per solve, relative residual),
-        ``failed_solves`` (solves that missed the tolerance), ``emitted`` and ``dropped`` (emitter
-        totals since the start; dropped: particles refused at capacity)."""
+        The fields are ``statistics.WaterStats``."""
         w, e, p = self.water, self.emitters, self.pressure
         frame_stats.gather(w.particle_count, e.emit_total, e.emit_dropped, self._record_count, self._record,
                            p.stats_count, p.stats_missed, p.stats_iterations, p.stats_residual, p.stats_converged,
                            self._stats)
         self.readback.read()
-        host = self.readback.host(self._stats)
+        got = frame_stats.unpack(self.readback.host(self._stats), STEP_RECORD, p.stats_capacity)
         self._record_count.zero_()
-        r, c = STEP_RECORD, p.stats_capacity
-        steps = int(host[3])
-        if steps > r:
-            warnings.warn(f"flip: {steps} steps since the last statistics, substep counts kept for the first {r}",
-                          RuntimeWarning, stacklevel=2)
-        body = host[frame_stats.HEADER:]
-        solves = p.stats_from_host(int(host[4]), int(host[5]), body[r : r + c], body[r + c : r + 2 * c],
-                                   body[r + 2 * c :])
-        return {
-            "time": self.time,
-            "particle_count": int(host[0]),
-            "capacity": self.water.capacity,
-            "substeps": [int(n) for n in body[: min(steps, r)]],
-            "pressure_iterations": [s["iterations"] for s in solves],
-            "pressure_residuals": [s["residual"] for s in solves],
-            "failed_solves": sum(1 for s in solves if not s["converged"]),
-            "emitted": int(host[1]),
-            "dropped": int(host[2]),
-        }
+        steps = got["steps"]
+        if steps > STEP_RECORD:
+            warnings.warn(f"flip: {steps} steps since the last statistics, substep counts kept for the first "
+                          f"{STEP_RECORD}", RuntimeWarning, stacklevel=2)
+        solves = p.stats_from_host(got["solves"], got["missed"], got["iterations"], got["residuals"], got["converged"])
+        return WaterStats(
+            time=self.time, particle_count=got["particle_count"], capacity=self.water.capacity,
+            substeps=[int(n) for n in got["substeps"][:min(steps, STEP_RECORD)]],
+            pressure_iterations=[s["iterations"] for s in solves],
+            pressure_residuals=[s["residual"] for s in solves],
+            failed_solves=sum(1 for s in solves if not s["converged"]),
+            emitted=got["emitted"], dropped=got["dropped"],
+        )
