@@ -7,7 +7,8 @@ what the solver, ``FoamWater`` (the foam's view of the water), ``ScreenMaps``, `
 (``FoamState`` twice, ``TriangleState``) and the network denoiser (sized from its checkpoint's
 architecture, :func:`network_memory`) really allocate, and what the frame loop's outputs allocate
 on the host (``io.frame_output``: the writer's snapshots, the
-layer workers' shared memory; ``checkpoint``: the host copy of the state);
+layer workers' shared memory; ``checkpoint``: the host copy of the state, sized from the state's
+declared fields, foam_warp/sim_state.py);
 ``tests/test_memory.py`` measures the allocations of a built ``Simulation`` and its
 ``FrameOutputs`` against them.
 """
@@ -63,16 +64,6 @@ SNAPSHOT_MAP_BYTES_PER_NODE = 28
 """With ``output.maps``: the snapshot's seven float32 map channels."""
 PREVIEW_BYTES_PER_PIXEL = 3
 """With ``output.preview``: the snapshot's RGB image, (nx * spacing) x (ny * spacing) pixels."""
-CHECKPOINT_BYTES_PER_PARTICLE = 68
-"""With ``output.checkpoint_every``: the checkpoint's one host copy of the state, per water
-particle at capacity (x, v 12 each, affine 36, id 8); foam at ``FOAM_STATE_BYTES_PER_PARTICLE``,
-maps at ``SNAPSHOT_MAP_BYTES_PER_NODE`` and the foam triangles at ``TRIANGLE_BYTES_PER_NODE``."""
-CHECKPOINT_BYTES_PER_CELL = 23
-"""The checkpoint's grid part: face velocities and cell types (about 16 bytes a cell), the
-pressure and the multigrid levels' cell types (about 6), CG's statistics (12 KB); measured
-22.9-24.2 bytes a cell from 32x16x16 to 48x24x24."""
-FOAM_STATE_BYTES_PER_PARTICLE = 44
-"""One ``FoamState`` (foam_x, _v 12 each, _id 8, _age, _lifetime, _kind 4 each)."""
 MAX_ESTIMATE = 2**70
 """Estimates are capped here (far beyond any device) so that no scene overflows them."""
 
@@ -165,7 +156,7 @@ def estimate_memory(scene: Scene, device: str = "cpu", write_outputs: bool = Tru
                           water=particles * WATER_BYTES_PER_PARTICLE,
                           foam=foam_slots * FOAM_BYTES_PER_PARTICLE,
                           screen=screen,
-                          host=_host_buffers(scene, device, particles, foam_slots, triangles) if write_outputs else {})
+                          host=_host_buffers(scene, device, particles, foam_slots) if write_outputs else {})
 
 
 def network_memory(config, nx: int, ny: int) -> tuple[int, int]:
@@ -209,7 +200,7 @@ def _network(scene: Scene):
     return network_of(scene.denoiser.checkpoint)
 
 
-def _host_buffers(scene: Scene, device: str, particles: int, foam_slots: int, triangles: int) -> dict[str, int]:
+def _host_buffers(scene: Scene, device: str, particles: int, foam_slots: int) -> dict[str, int]:
     """Host bytes of the frame loop's outputs, by the key that turns each on (see MemoryEstimate)."""
     from .io.frame_output import layer_workers
     from .io.writer import QUEUE_DEPTH
@@ -225,11 +216,16 @@ def _host_buffers(scene: Scene, device: str, particles: int, foam_slots: int, tr
         spacing = scene.screen.spacing
         host["output.preview"] = QUEUE_DEPTH * round(nx * spacing) * round(ny * spacing) * PREVIEW_BYTES_PER_PIXEL
     if 0 < out.checkpoint_every <= scene.time.frames:   # allocated at the first checkpoint
-        host["output.checkpoint_every"] = (particles * CHECKPOINT_BYTES_PER_PARTICLE
-                                           + scene.grid().cell_count * CHECKPOINT_BYTES_PER_CELL
-                                           + foam_slots * FOAM_STATE_BYTES_PER_PARTICLE
-                                           + nx * ny * SNAPSHOT_MAP_BYTES_PER_NODE + triangles)
+        host["output.checkpoint_every"] = _state_bytes(scene, particles)
     return host
+
+
+def _state_bytes(scene: Scene, particles: int) -> int:
+    """The checkpoint's host copy: the declared state (foam_warp/sim_state.py) at capacity."""
+    from .sim_state import scene_sizes, state_bytes
+
+    temporal = scene.denoiser.kind == "network" and bool(_network(scene)[1].temporal)
+    return state_bytes(scene_sizes(scene, particles), scene.foam.enabled, temporal)
 
 
 def available_memory(device: str) -> int | None:

@@ -141,9 +141,9 @@ def _run(args) -> int:
     announce(scene, device, frames=0 if cache is not None else scene.time.frames - (resume_frame or 0))
 
     if cache is not None:
-        from .foam.rerun import WaterFromCache
+        from .foam.rerun import rerun_simulation
 
-        sim = WaterFromCache(scene, cache, scene_path=Path(args.scene), device=device, profile=args.profile)
+        sim = rerun_simulation(scene, cache, scene_path=Path(args.scene), device=device, profile=args.profile)
     else:
         from .simulation import Simulation
 

@@ -86,12 +86,28 @@ class Field:
 
 @dataclass(frozen=True)
 class Section:
-    """Fields that live on one object of the simulation (``owner``), present when ``present`` says."""
+    """Fields that live on one object of the simulation (``owner``); ``stage``: present only with
+    the foam (``"foam"``) or a temporal denoiser network (``"temporal"``)."""
 
     prefix: str
     owner: Callable
     fields: tuple[Field, ...]
-    present: Callable = lambda sim: True
+    stage: str | None = None
+
+    def present(self, sim) -> bool:
+        if self.stage == "foam":
+            return sim.foam is not None
+        if self.stage == "temporal":
+            return getattr(sim.denoiser, "temporal", None) is not None
+        return True
+
+    def bytes(self, sizes: Sizes) -> int:
+        """Bytes of the section's arrays, whole (a checkpoint's host copy is sized so)."""
+        total = 0
+        for f in self.fields:
+            shape, dtype = f.host_layout(sizes)
+            total += int(np.prod(shape)) * dtype.itemsize
+        return total
 
 
 def _fields(prefix: str, specs) -> tuple[Field, ...]:
@@ -183,7 +199,7 @@ SECTIONS: tuple[Section, ...] = (
         ("foam_id", dict(dtype=wp.int64, shape=_foam, **F)),
         ("foam_count", dict(dtype=wp.int32, shape=_one, bounds="foam.foam_x")),
         ("next_id", (wp.int64, _one)),
-    ]), present=lambda sim: sim.foam is not None),
+    ]), stage="foam"),
     Section("triangles", lambda sim: sim.foam.triangles, _fields("triangles", [
         ("tri_xy", (wp.vec2, lambda s: (s.triangles, 3))),
         ("tri_world", (wp.vec3, lambda s: (s.triangles, 3))),
@@ -193,16 +209,16 @@ SECTIONS: tuple[Section, ...] = (
         ("tri_offset", (wp.int32, lambda s: (s.triangles,))),
         ("cell_tris", (wp.int32, lambda s: (s.map_cells,))),
         ("cell_offset", (wp.int32, lambda s: (s.map_cells,))),
-    ]), present=lambda sim: sim.foam is not None),
+    ]), stage="foam"),
     Section("foam_totals", lambda sim: sim.foam, _fields("foam_totals", [
         ("emission_stats", (wp.int64, lambda s: (4,))),
         ("expired_total", (wp.int64, _one)),
-    ]), present=lambda sim: sim.foam is not None),
+    ]), stage="foam"),
     Section("denoiser", lambda sim: sim.denoiser.temporal, _fields("denoiser", [
         ("prev_D", (wp.float32, _map)),
         ("prev_Z", (wp.float32, _map, None, "depth")),
         ("valid", (wp.float32, _one)),
-    ]), present=lambda sim: getattr(sim.denoiser, "temporal", None) is not None),
+    ]), stage="temporal"),
 )
 
 HOST = {"host.frame": "iu", "host.solver_time": "iuf"}
@@ -218,6 +234,22 @@ def sizes_of(sim) -> Sizes:
     return Sizes(water=int(s.water.capacity), grid=tuple(int(n) for n in s.grid.shape),
                  emitters=max(int(s.emitters.count), 1), pressure_records=int(s.pressure.stats_capacity),
                  foam=int(sim.scene.foam.max_particles), maps=(ny, nx))
+
+
+def scene_sizes(scene, water: int) -> Sizes:
+    """The sizes of ``scene`` before anything is built, ``water`` particle slots (the memory check)."""
+    from .sim.pressure import PressureSolver
+
+    nx, ny = (int(n) for n in scene.screen.resolution)
+    return Sizes(water=int(water), grid=tuple(int(n) for n in scene.grid().shape),
+                 emitters=max(len(scene.emitters), 1), pressure_records=int(PressureSolver.stats_capacity),
+                 foam=int(scene.foam.max_particles), maps=(ny, nx))
+
+
+def state_bytes(sizes: Sizes, foam: bool, temporal: bool) -> int:
+    """Bytes of the declared state at ``sizes``, with or without the foam and a temporal denoiser's maps."""
+    stages = {None, *(("foam",) if foam else ()), *(("temporal",) if temporal else ())}
+    return sum(section.bytes(sizes) for section in SECTIONS if section.stage in stages)
 
 
 class SimState:

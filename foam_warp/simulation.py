@@ -1,7 +1,7 @@
 """The frame loop of docs/design.md#the-frame (the paper's Algorithm 1) over the stage components.
 
-``Simulation`` owns the FLIP solver, the screen maps, the denoiser, the foam system and
-the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
+``Simulation`` owns the water's producer (the FLIP solver, or a re-run's cached water), the
+screen maps, the denoiser, the foam system and the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
 output frame (or every step with ``foam.every_step``) the foam is advected once per step of
 that interval through the grid velocity rebuilt from the water's particles (step 12, from
 what the USD cache holds: foam_warp/foam/water.py), and the water is projected, denoised, its
@@ -59,10 +59,13 @@ class Simulation:
     (``StageClock``).
     ``resume_frame``: continue the run in ``output.dir`` from its checkpoint of that frame
     (``foam_warp.io.outdir.prepare`` finds it and checks the scene).
+    ``water_from``: a ``WaterCache`` whose frames are the water (a foam re-run,
+    foam_warp/foam/rerun.py): ``solver`` is then its ``CachedWater``, not a ``FlipSolver``.
     """
 
     def __init__(self, scene, scene_path: str | Path | None = None, device: str = "cpu",
-                 write_outputs: bool = True, resume_frame: int | None = None, profile: bool = False):
+                 write_outputs: bool = True, resume_frame: int | None = None, profile: bool = False,
+                 water_from=None):
         self.scene = scene
         self.scene_path = Path(scene_path) if scene_path else None
         self.device = wp.get_device(device)
@@ -71,7 +74,14 @@ class Simulation:
         self.clock = StageClock(self.device, profile=profile)
 
         scene_dir = self.scene_path.parent if self.scene_path else Path(".")
-        self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
+        self.cache = water_from
+        """A re-run's water cache (foam_warp/foam/rerun.py), None for a run that steps the water."""
+        if water_from is None:
+            self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
+        else:
+            from .foam.rerun import CachedWater
+
+            self.solver = CachedWater(scene, water_from, self.device, scene_dir)
         self.camera = Camera(scene.camera, scene.screen)
         self.screen = ScreenMaps(self.camera, scene.screen, self.solver.grid.dx,
                                  self.solver.water.capacity, self.device)
@@ -103,7 +113,7 @@ class Simulation:
         self.frame_records: list[dict] = []
         self.writer_ms: list[float] = []
         self.status = "new"
-        self.manifest_extra: dict = {}
+        self.manifest_extra: dict = {} if water_from is None else {"water_from": str(water_from.folder)}
         """Keys added to run.json's top level (a re-run names its water cache)."""
         self.resume_frame = resume_frame
         if resume_frame is not None:
@@ -169,8 +179,12 @@ class Simulation:
 
     def _advance_water(self) -> None:
         """The frame's water: ``steps_per_frame`` solver steps, each ending with the water's
-        accelerations (in the step's graph on CUDA); a re-run from a cache loads the frame instead
-        (foam_warp/foam/rerun.py)."""
+        accelerations (in the step's graph on CUDA), or for a re-run the cached frame."""
+        if self.cache is not None:
+            self.solver.load(self.frame, self.foam_water.accelerations)
+            self._step_index += self.steps_per_frame
+            self.solver.time = self._step_index * self.step_dt
+            return
         for _ in range(self.steps_per_frame):
             with self.clock("flip_step"):
                 self.solver.step(self.step_dt, after=self._set_accelerations)
@@ -344,8 +358,9 @@ class Simulation:
         )
 
     def checkpoint_every(self) -> int:
-        """Frames between checkpoints (``output.checkpoint_every``; 0: none)."""
-        return int(self.scene.output.checkpoint_every)
+        """Frames between checkpoints (``output.checkpoint_every``; 0: none, and none for a re-run,
+        whose state is the cache's water)."""
+        return int(self.scene.output.checkpoint_every) if self.cache is None else 0
 
     def stage_timings(self) -> dict:
         """Milliseconds per stage (``StageClock.summary``) and the writer thread's: run.json's ``stage_timings``."""

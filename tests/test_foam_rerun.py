@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from foam_warp import run as cli
-from foam_warp.foam.rerun import WaterCache, WaterFromCache
+from foam_warp.foam.rerun import WaterCache
+from foam_warp.foam.rerun import rerun_simulation
 from foam_warp.scene.loader import load_scene
 from foam_warp.simulation import Simulation
 
@@ -53,7 +54,7 @@ def rerun(cached, out, device, extra=()):
     scene = load_scene(SCENE, TINY + [f"output.dir={out}", *extra])
     cache = WaterCache(cached)
     cache.check(scene, out)
-    return WaterFromCache(scene, cache, SCENE, device=device).run()
+    return rerun_simulation(scene, cache, SCENE, device=device).run()
 
 
 def test_rerun_with_unchanged_settings_gives_the_same_foam(tmp_path_factory, tmp_path, device):

@@ -23,6 +23,10 @@ exit code 2, naming the file). A frame whose water cannot be read when its turn 
 USD cannot decode, arrays of the wrong shape or not finite, more particles than the scene holds)
 stops the run with :class:`CacheFrameError`: one line naming the file, exit code 1, the frames
 before written, as when writing a frame fails.
+
+The cached water is a producer of the water state like the solver (``CachedWater``, passed to
+``Simulation`` as ``water_from``): the frame loop is the same, and no pressure solver, multigrid
+or emitter stepping is built for it.
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ import warp as wp
 from foam_warp.io.writer import WriterError
 from foam_warp.scene.errors import UserError
 from foam_warp.simulation import Simulation
+from foam_warp.statistics import WaterStats
 
 WATER_SECTIONS = ("domain", "fluid", "pressure", "solids", "emitters", "forces")
 """Sections of the resolved scene that decide the water (with time.dt and time.cfl); the seed
@@ -225,20 +230,55 @@ class WaterCache:
         return arrays
 
 
-class WaterFromCache(Simulation):
-    """A Simulation whose water comes from ``cache`` (a WaterCache checked against ``scene``)
-    instead of the solver: each frame loads the cached water, then runs the foam stages."""
+class CachedWater:
+    """The water of a cache as the frame loop's producer of the water state, in place of the solver
+    (``Simulation(..., water_from=cache)``): each frame :meth:`load` copies the cached frame into
+    ``water`` and the accelerations. It holds what the foam stages read of the water (the grid,
+    solids, body forces, the water, the transfer scratch the fields are rebuilt with, the readback
+    and the graph cache) and builds no pressure solver, multigrid or emitter stepping."""
 
-    def __init__(self, scene, cache: WaterCache, scene_path=None, device: str = "cpu", profile: bool = False):
-        super().__init__(scene, scene_path=scene_path, device=device, profile=profile)
+    def __init__(self, scene, cache: WaterCache, device, scene_dir: Path | None = None):
+        from foam_warp.sim.emitters import EmitterSet
+        from foam_warp.sim.forces import BodyForces
+        from foam_warp.sim.graph import GraphCache
+        from foam_warp.sim.grid import Grid
+        from foam_warp.sim.readback import Readback
+        from foam_warp.sim.solids import SolidSet
+        from foam_warp.sim.solver import water_capacity
+        from foam_warp.sim.state import TransferState, WaterState
+
         self.cache = cache
-        self.manifest_extra["water_from"] = str(cache.folder)
+        self.device = d = wp.get_device(device)
+        fluid = scene.fluid
+        self.grid = Grid.from_domain(scene.domain.lower, scene.domain.upper, scene.domain.resolution)
+        self.gravity = tuple(float(g) for g in fluid.gravity)
+        self.solids = SolidSet(scene.solids, self.grid, d, scene_dir or Path("."))
+        emitters = EmitterSet(scene.emitters, self.grid, fluid.particles_per_cell, scene.seed, d)
+        capacity, _ = water_capacity(scene, self.grid, self.solids, emitters)   # the full run's capacity
+        self.water = WaterState.allocate(capacity, d)
+        self.scratch = TransferState.allocate(self.grid, capacity, d)
+        self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, d)
+        self.readback = Readback(d)
+        self._count = self.readback.zeros(1, wp.int32)
+        self.graphs = GraphCache(d)
+        self.time = 0.0
+        """The host clock, s (the end of the frame loaded last)."""
 
-    def checkpoint_every(self) -> int:
-        """None: a re-run's state is the cache's water (module docstring)."""
-        return 0
+    def load(self, frame: int, accelerations) -> None:
+        """Frame ``frame``'s cached water into ``water`` and ``accelerations`` (CacheFrameError when it
+        cannot be read)."""
+        self.cache.load(frame, self.water, accelerations)
 
-    def _advance_water(self) -> None:
-        self.cache.load(self.frame, self.solver.water, self.foam_water.accelerations)
-        self._step_index += self.steps_per_frame
-        self.solver.time = self._step_index * self.step_dt
+    def frame_stats(self) -> WaterStats:
+        """The frame's water statistics in the frame's one readback copy: the particle count; no
+        step, solve or emission ran."""
+        wp.copy(self._count, self.water.particle_count)
+        self.readback.read()
+        return WaterStats(time=self.time, particle_count=int(self.readback.host(self._count)[0]),
+                          capacity=self.water.capacity, substeps=[], pressure_iterations=[],
+                          pressure_residuals=[], failed_solves=0, emitted=0, dropped=0)
+
+
+def rerun_simulation(scene, cache: WaterCache, scene_path=None, device: str = "cpu", profile: bool = False) -> Simulation:
+    """The foam re-run of ``scene`` on ``cache``'s water (module docstring)."""
+    return Simulation(scene, scene_path=scene_path, device=device, profile=profile, water_from=cache)

@@ -40,6 +40,14 @@ STEP_RECORD = 1024
 """Steps whose substep counts one frame's statistics can hold (the device record's size)."""
 
 
+def water_capacity(scene, grid, solids, emitters) -> tuple[int, np.ndarray]:
+    """The water's slots (the seeded particles plus ``EmitterSet.max_particles`` over the scene's
+    duration) and the seeded positions ((n, 3) float32)."""
+    fluid = scene.fluid
+    seeded = np.asarray(seed_blocks(fluid.blocks, grid, fluid.particles_per_cell, scene.seed, solids), np.float32)
+    return len(seeded) + int(emitters.max_particles(scene.duration())), seeded
+
+
 class FlipSolver:
     """FLIP / PIC / APIC liquid on a MAC grid, built from a validated ``Scene``.
 
@@ -68,10 +76,10 @@ class FlipSolver:
 
         self.solids = SolidSet(scene.solids, self.grid, self.device, scene_dir)
         self.emitters = EmitterSet(scene.emitters, self.grid, fluid.particles_per_cell, scene.seed, self.device)
-        seeded = np.asarray(seed_blocks(fluid.blocks, self.grid, fluid.particles_per_cell, scene.seed, self.solids), np.float32)
+        default_capacity, seeded = water_capacity(scene, self.grid, self.solids, self.emitters)
         n = len(seeded)
         if capacity is None:
-            capacity = n + int(self.emitters.max_particles(scene.duration()))
+            capacity = default_capacity
         if capacity < n:
             raise ValueError(f"capacity {capacity} is below the {n} seeded particles")
 
