@@ -1,14 +1,14 @@
 """The frame loop of docs/design.md#the-frame (the paper's Algorithm 1) over the stage components.
 
 ``Simulation`` owns the water's producer (the FLIP solver, or a re-run's cached water), the
-screen maps, the denoiser, the foam system and the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
-output frame (or every step with ``foam.every_step``) the foam is advected once per step of
-that interval through the grid velocity rebuilt from the water's particles (step 12, from
-what the USD cache holds: foam_warp/foam/water.py), and the water is projected, denoised, its
-curvature taken and foam emitted (steps 5-11); every output frame the blow-up guard checks
-the state (``foam_warp.guard``) and the frame is handed to the writer thread (step 13,
-``foam_warp.io.frame_output``), every ``output.checkpoint_every`` frames with a checkpoint
-(``foam_warp.checkpoint``).
+screen maps, the denoiser, the foam system and the writers. It reads as the algorithm: every
+step the water moves (steps 1-4); every output frame (or every step with ``foam.every_step``)
+the foam is advected once per step of that interval through the grid velocity rebuilt from the
+water's particles (step 12, from what the USD cache holds: foam_warp/foam/water.py), and the
+water is projected, denoised, its curvature taken and foam emitted (steps 5-11); every output
+frame the blow-up guard checks the state (``foam_warp.guard``) and the frame is handed to the
+writer thread (step 13, ``foam_warp.io.frame_output``), every ``output.checkpoint_every``
+frames with a checkpoint (``foam_warp.checkpoint``).
 
 At frame 1 the run says, in one warning, when its view cannot show foam: the camera starts inside
 a solid (a host check at build time), sees no water (a count of the depth map's covered nodes,
@@ -95,7 +95,8 @@ class Simulation:
         from .foam.water import FoamWater
 
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
-                                    self.solver.forces, self.solver.scratch, self.device, with_fields=self.foam is not None)
+                                    self.solver.forces, self.solver.workspace, self.device,
+                                    with_fields=self.foam is not None)
 
         self.writes_curvature = write_outputs and bool(scene.output.maps)
         """Step 7's F* is made only for the maps it is written to: the emission reads the crest
@@ -104,9 +105,9 @@ class Simulation:
         self.steps_per_frame = steps_per_frame(scene.time)
         self.step_dt = self.frame_dt / self.steps_per_frame
         # The water's accelerations (what the cache stores for the foam) ride in the step's graph.
-        self._set_accelerations = functools.partial(self.foam_water.set_accelerations,
-                                                    self.solver.scratch.particle_dv_sum,
-                                                    self.solver.water.particle_count, self.step_dt)
+        self._set_accelerations = None if water_from is not None else functools.partial(
+            self.foam_water.set_accelerations, self.solver.scratch.particle_dv_sum, self.solver.water.particle_count,
+            self.step_dt)
         self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt,
                                  accelerations=self.foam_water.accelerations)
         self.frame = 0

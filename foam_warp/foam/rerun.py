@@ -245,7 +245,8 @@ class CachedWater:
         from foam_warp.sim.readback import Readback
         from foam_warp.sim.solids import SolidSet
         from foam_warp.sim.solver import water_capacity
-        from foam_warp.sim.state import TransferState, WaterState
+        from foam_warp.sim.state import WaterState
+        from foam_warp.workspace import Workspace
 
         self.cache = cache
         self.device = d = wp.get_device(device)
@@ -256,7 +257,7 @@ class CachedWater:
         emitters = EmitterSet(scene.emitters, self.grid, fluid.particles_per_cell, scene.seed, d)
         capacity, _ = water_capacity(scene, self.grid, self.solids, emitters)   # the full run's capacity
         self.water = WaterState.allocate(capacity, d)
-        self.scratch = TransferState.allocate(self.grid, capacity, d)
+        self.workspace = Workspace.allocate(self.grid, capacity, d)   # the foam's field rebuild
         self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, d)
         self.readback = Readback(d)
         self._count = self.readback.zeros(1, wp.int32)

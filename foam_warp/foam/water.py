@@ -30,20 +30,19 @@ class FoamWater:
     float, m/s) what the splat reads as D; ``end_step`` ((1,) int32) the index of the interval's
     last step (set by the caller); ``clock`` ((1,) float, s) the time the solids are placed at.
 
-    ``scratch`` (TransferState) is the solver's transfer scratch, borrowed between steps: its
-    face weights, old velocities, cell sort and extrapolation buffers hold nothing from one step
-    to the next (its ``particle_dv_sum``, which does, is not touched).
+    ``workspace`` (foam_warp/workspace.py) is the scratch shared with the solver: the rebuild
+    runs between steps and writes only its transfer scratch (never ``particle_dv_sum``).
     None of these arrays carries state from one frame to the next (a checkpoint needs none of
     them: every one is rewritten from the water and ``end_step`` before it is read).
     """
 
-    def __init__(self, grid, capacity: int, solids, forces, scratch, device, with_fields: bool):
+    def __init__(self, grid, capacity: int, solids, forces, workspace, device, with_fields: bool):
         self.grid = grid
         self.solids = solids
         self.forces = forces
         self.device = wp.get_device(device)
         self.fields = GridState.allocate(grid, self.device) if with_fields else None
-        self._scratch = scratch
+        self._scratch = workspace.transfer
         self.accelerations = wp.zeros(capacity, dtype=wp.vec3, device=self.device)
         self.dv = wp.zeros(capacity, dtype=float, device=self.device)
         self.end_step = wp.zeros(1, dtype=wp.int32, device=self.device)

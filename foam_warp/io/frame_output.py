@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim_state import FOAM_KINDS as SIM_FOAM_KINDS
+from ..sim_state import FOAM_KINDS  # the USD prototype names, in kind order (foam.foam_kind indexes them)
 from .exr import MAP_CHANNELS
 from .manifest import RECORDS, append_record, keep_records
 from .writer import BackgroundWriter, HostSnapshots
@@ -42,8 +42,6 @@ from .writer import BackgroundWriter, HostSnapshots
 MAX_LAYER_WORKERS = 8
 """Most worker processes writing USD frame layers on CUDA (see the module docstring and
 :func:`layer_workers`)."""
-FOAM_KINDS = SIM_FOAM_KINDS
-"""USD prototype names of the foam kinds, in kind order (``FoamState.foam_kind`` indexes it)."""
 WATER_ARRAYS = ("positions", "velocities", "ids", "accelerations")
 """Water arrays of a frame, by ``write_frame_layer``'s key (snapshot ``water.<key>``; sources:
 :func:`water_arrays`)."""

@@ -25,6 +25,7 @@ import warp as wp
 
 from ..kernels import advect, frame_stats, g2p, substeps
 from ..statistics import WaterStats
+from ..workspace import Workspace
 from .emitters import EmitterSet, seed_blocks
 from .forces import BodyForces
 from .graph import GraphCache
@@ -32,7 +33,7 @@ from .grid import Grid
 from .pressure import PressureSolver
 from .readback import Readback
 from .solids import SolidSet
-from .state import GridState, TransferState, WaterState
+from .state import GridState, WaterState
 from .transfer import extrapolate_faces, mark_cells, particles_to_grid
 
 MAX_SUBSTEPS = 64
@@ -51,8 +52,8 @@ def water_capacity(scene, grid, solids, emitters) -> tuple[int, np.ndarray]:
 class FlipSolver:
     """FLIP / PIC / APIC liquid on a MAC grid, built from a validated ``Scene``.
 
-    Attributes: ``grid`` (Grid), ``water`` (WaterState), ``fields`` (GridState), ``scratch``
-    (TransferState), ``solids`` (SolidSet), ``emitters`` (EmitterSet), ``pressure``
+    Attributes: ``grid`` (Grid), ``water`` (WaterState), ``fields`` (GridState), ``workspace``
+    (Workspace) and its ``scratch`` (TransferState), ``solids`` (SolidSet), ``emitters`` (EmitterSet), ``pressure``
     (PressureSolver), ``forces`` (BodyForces), ``time`` (host clock, s), ``step_clock`` ((1,)
     float64 device clock of the step, s, equal to ``time``), ``sim_time`` ((1,) float32 device
     clock of the substep, s), ``substep_dt`` ((1,) device array, s), ``substep_n`` ((1,) int32, the
@@ -94,7 +95,9 @@ class FlipSolver:
         self.water.particle_count.fill_(n)
         self.water.next_id.fill_(n)
         self.fields = GridState.allocate(self.grid, self.device)
-        self.scratch = TransferState.allocate(self.grid, capacity, self.device)
+        self.workspace = Workspace.allocate(self.grid, capacity, self.device)
+        """The scratch this solver shares with the foam's field rebuild (foam_warp/workspace.py)."""
+        self.scratch = self.workspace.transfer
         self.pressure = PressureSolver(self.grid, scene.pressure, self.device)
         self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, self.device)
 
