@@ -1,14 +1,14 @@
 """The frame loop of docs/design.md#the-frame (the paper's Algorithm 1) over the stage components.
 
-``Simulation`` owns the FLIP solver, the screen maps, the denoiser, the foam system and
-the writers. It reads as the algorithm: every step the water moves (steps 1-4); every
-output frame (or every step with ``foam.every_step``) the foam is advected once per step of
-that interval through the grid velocity rebuilt from the water's particles (step 12, from
-what the USD cache holds: foam_warp/foam/water.py), and the water is projected, denoised, its
-curvature taken and foam emitted (steps 5-11); every output frame the blow-up guard checks
-the state (``foam_warp.guard``) and the frame is handed to the writer thread (step 13,
-``foam_warp.io.frame_output``), every ``output.checkpoint_every`` frames with a checkpoint
-(``foam_warp.checkpoint``).
+``Simulation`` owns the water's producer (the FLIP solver, or a re-run's cached water), the
+screen maps, the denoiser, the foam system and the writers. It reads as the algorithm: every
+step the water moves (steps 1-4); every output frame (or every step with ``foam.every_step``)
+the foam is advected once per step of that interval through the grid velocity rebuilt from the
+water's particles (step 12, from what the USD cache holds: foam_warp/foam/water.py), and the
+water is projected, denoised, its curvature taken and foam emitted (steps 5-11); every output
+frame the blow-up guard checks the state (``foam_warp.guard``) and the frame is handed to the
+writer thread (step 13, ``foam_warp.io.frame_output``), every ``output.checkpoint_every``
+frames with a checkpoint (``foam_warp.checkpoint``).
 
 At frame 1 the run says, in one warning, when its view cannot show foam: the camera starts inside
 a solid (a host check at build time), sees no water (a count of the depth map's covered nodes,
@@ -40,9 +40,10 @@ from .kernels.solid_index import solid_index
 from .screen.camera import Camera
 from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
+from .sim_state import FOAM_KINDS  # noqa: F401 - re-exported
 from .stage_clock import StageClock
+from .statistics import FrameStats
 
-FOAM_KINDS = ["spray", "surface_foam", "bubble"]
 
 
 def steps_per_frame(time_config) -> int:
@@ -58,10 +59,13 @@ class Simulation:
     (``StageClock``).
     ``resume_frame``: continue the run in ``output.dir`` from its checkpoint of that frame
     (``foam_warp.io.outdir.prepare`` finds it and checks the scene).
+    ``water_from``: a ``WaterCache`` whose frames are the water (a foam re-run,
+    foam_warp/foam/rerun.py): ``solver`` is then its ``CachedWater``, not a ``FlipSolver``.
     """
 
     def __init__(self, scene, scene_path: str | Path | None = None, device: str = "cpu",
-                 write_outputs: bool = True, resume_frame: int | None = None, profile: bool = False):
+                 write_outputs: bool = True, resume_frame: int | None = None, profile: bool = False,
+                 water_from=None):
         self.scene = scene
         self.scene_path = Path(scene_path) if scene_path else None
         self.device = wp.get_device(device)
@@ -70,7 +74,14 @@ class Simulation:
         self.clock = StageClock(self.device, profile=profile)
 
         scene_dir = self.scene_path.parent if self.scene_path else Path(".")
-        self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
+        self.cache = water_from
+        """A re-run's water cache (foam_warp/foam/rerun.py), None for a run that steps the water."""
+        if water_from is None:
+            self.solver = FlipSolver(scene, self.device, scene_dir=scene_dir)
+        else:
+            from .foam.rerun import CachedWater
+
+            self.solver = CachedWater(scene, water_from, self.device, scene_dir)
         self.camera = Camera(scene.camera, scene.screen)
         self.screen = ScreenMaps(self.camera, scene.screen, self.solver.grid.dx,
                                  self.solver.water.capacity, self.device)
@@ -84,22 +95,26 @@ class Simulation:
         from .foam.water import FoamWater
 
         self.foam_water = FoamWater(self.solver.grid, self.solver.water.capacity, self.solver.solids,
-                                    self.solver.forces, self.solver.scratch, self.device, with_fields=self.foam is not None)
+                                    self.solver.forces, self.solver.workspace, self.device,
+                                    with_fields=self.foam is not None)
 
+        self.writes_curvature = write_outputs and bool(scene.output.maps)
+        """Step 7's F* is made only for the maps it is written to: the emission reads the crest
+        curvature instead (docs/design.md#foam-emission)."""
         self.frame_dt = 1.0 / scene.time.fps
         self.steps_per_frame = steps_per_frame(scene.time)
         self.step_dt = self.frame_dt / self.steps_per_frame
         # The water's accelerations (what the cache stores for the foam) ride in the step's graph.
-        self._set_accelerations = functools.partial(self.foam_water.set_accelerations,
-                                                    self.solver.scratch.particle_dv_sum,
-                                                    self.solver.water.particle_count, self.step_dt)
+        self._set_accelerations = None if water_from is not None else functools.partial(
+            self.foam_water.set_accelerations, self.solver.scratch.particle_dv_sum, self.solver.water.particle_count,
+            self.step_dt)
         self.guard = BlowUpGuard(scene, self.solver, self.foam, self.frame_dt, self.step_dt,
                                  accelerations=self.foam_water.accelerations)
         self.frame = 0
         self.frame_records: list[dict] = []
         self.writer_ms: list[float] = []
         self.status = "new"
-        self.manifest_extra: dict = {}
+        self.manifest_extra: dict = {} if water_from is None else {"water_from": str(water_from.folder)}
         """Keys added to run.json's top level (a re-run names its water cache)."""
         self.resume_frame = resume_frame
         if resume_frame is not None:
@@ -135,8 +150,9 @@ class Simulation:
                 self.denoiser(self.screen.maps, self.camera)
             else:
                 self.screen.filter(self.scene.denoiser.kind)
-        with self.clock("curvature"):
-            self.screen.curvature()
+        if self.writes_curvature:
+            with self.clock("curvature"):
+                self.screen.curvature()
         if self.foam is not None:
             with self.clock("foam_emit"):
                 self.foam.emit(self.screen.maps, self.foam_water.fields, key, elapsed, self.step_dt,
@@ -164,8 +180,12 @@ class Simulation:
 
     def _advance_water(self) -> None:
         """The frame's water: ``steps_per_frame`` solver steps, each ending with the water's
-        accelerations (in the step's graph on CUDA); a re-run from a cache loads the frame instead
-        (foam_warp/foam/rerun.py)."""
+        accelerations (in the step's graph on CUDA), or for a re-run the cached frame."""
+        if self.cache is not None:
+            self.solver.load(self.frame, self.foam_water.accelerations)
+            self._step_index += self.steps_per_frame
+            self.solver.time = self._step_index * self.step_dt
+            return
         for _ in range(self.steps_per_frame):
             with self.clock("flip_step"):
                 self.solver.step(self.step_dt, after=self._set_accelerations)
@@ -196,23 +216,13 @@ class Simulation:
         wall_ms = (time.perf_counter() - t0) * 1e3
         self.clock.flush()  # resolves this frame's events: only now is its flip_step time known
         flip_ms = self.clock.total_ms.get("flip_step", 0.0) - flip_ms_before
-        record = {
-            "frame": self.frame,
-            "time": self.frame * self.frame_dt,
-            "wall_ms": wall_ms,
-            "ms_per_step": wall_ms / self.steps_per_frame,
-            "flip_ms_per_step": flip_ms / self.steps_per_frame,  # the water step alone (steps 1-4)
-            "particles": int(stats["particle_count"]),
-            "substeps": stats["substeps"],
-            "pressure_iterations": [int(i) for i in stats["pressure_iterations"]],
-            "pressure_residuals": [float(r) for r in stats["pressure_residuals"]],
-            "pressure_failures": int(stats["failed_solves"]),
-            "emitted": int(stats["emitted"]),
-            "dropped": int(stats["dropped"]),
-            **self.guard.read(),
-        }
-        if self.foam is not None:
-            record["foam"] = self.foam.frame_stats()
+        record = FrameStats(
+            frame=self.frame, time=self.frame * self.frame_dt, wall_ms=wall_ms,
+            ms_per_step=wall_ms / self.steps_per_frame,
+            flip_ms_per_step=flip_ms / self.steps_per_frame,   # the water step alone (steps 1-4)
+            water=stats, health=self.guard.read(),
+            foam=self.foam.frame_stats() if self.foam is not None else None,
+        ).record()
         if self.frame == 1:
             message = self._first_frame_warning(record)
             if message:
@@ -349,8 +359,9 @@ class Simulation:
         )
 
     def checkpoint_every(self) -> int:
-        """Frames between checkpoints (``output.checkpoint_every``; 0: none)."""
-        return int(self.scene.output.checkpoint_every)
+        """Frames between checkpoints (``output.checkpoint_every``; 0: none, and none for a re-run,
+        whose state is the cache's water)."""
+        return int(self.scene.output.checkpoint_every) if self.cache is None else 0
 
     def stage_timings(self) -> dict:
         """Milliseconds per stage (``StageClock.summary``) and the writer thread's: run.json's ``stage_timings``."""

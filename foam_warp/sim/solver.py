@@ -24,6 +24,8 @@ import numpy as np
 import warp as wp
 
 from ..kernels import advect, frame_stats, g2p, substeps
+from ..statistics import WaterStats
+from ..workspace import Workspace
 from .emitters import EmitterSet, seed_blocks
 from .forces import BodyForces
 from .graph import GraphCache
@@ -31,7 +33,7 @@ from .grid import Grid
 from .pressure import PressureSolver
 from .readback import Readback
 from .solids import SolidSet
-from .state import GridState, TransferState, WaterState
+from .state import GridState, WaterState
 from .transfer import extrapolate_faces, mark_cells, particles_to_grid
 
 MAX_SUBSTEPS = 64
@@ -39,11 +41,19 @@ STEP_RECORD = 1024
 """Steps whose substep counts one frame's statistics can hold (the device record's size)."""
 
 
+def water_capacity(scene, grid, solids, emitters) -> tuple[int, np.ndarray]:
+    """The water's slots (the seeded particles plus ``EmitterSet.max_particles`` over the scene's
+    duration) and the seeded positions ((n, 3) float32)."""
+    fluid = scene.fluid
+    seeded = np.asarray(seed_blocks(fluid.blocks, grid, fluid.particles_per_cell, scene.seed, solids), np.float32)
+    return len(seeded) + int(emitters.max_particles(scene.duration())), seeded
+
+
 class FlipSolver:
     """FLIP / PIC / APIC liquid on a MAC grid, built from a validated ``Scene``.
 
-    Attributes: ``grid`` (Grid), ``water`` (WaterState), ``fields`` (GridState), ``scratch``
-    (TransferState), ``solids`` (SolidSet), ``emitters`` (EmitterSet), ``pressure``
+    Attributes: ``grid`` (Grid), ``water`` (WaterState), ``fields`` (GridState), ``workspace``
+    (Workspace) and its ``scratch`` (TransferState), ``solids`` (SolidSet), ``emitters`` (EmitterSet), ``pressure``
     (PressureSolver), ``forces`` (BodyForces), ``time`` (host clock, s), ``step_clock`` ((1,)
     float64 device clock of the step, s, equal to ``time``), ``sim_time`` ((1,) float32 device
     clock of the substep, s), ``substep_dt`` ((1,) device array, s), ``substep_n`` ((1,) int32, the
@@ -67,10 +77,10 @@ class FlipSolver:
 
         self.solids = SolidSet(scene.solids, self.grid, self.device, scene_dir)
         self.emitters = EmitterSet(scene.emitters, self.grid, fluid.particles_per_cell, scene.seed, self.device)
-        seeded = np.asarray(seed_blocks(fluid.blocks, self.grid, fluid.particles_per_cell, scene.seed, self.solids), np.float32)
+        default_capacity, seeded = water_capacity(scene, self.grid, self.solids, self.emitters)
         n = len(seeded)
         if capacity is None:
-            capacity = n + int(self.emitters.max_particles(scene.duration()))
+            capacity = default_capacity
         if capacity < n:
             raise ValueError(f"capacity {capacity} is below the {n} seeded particles")
 
@@ -85,7 +95,9 @@ class FlipSolver:
         self.water.particle_count.fill_(n)
         self.water.next_id.fill_(n)
         self.fields = GridState.allocate(self.grid, self.device)
-        self.scratch = TransferState.allocate(self.grid, capacity, self.device)
+        self.workspace = Workspace.allocate(self.grid, capacity, self.device)
+        """The scratch this solver shares with the foam's field rebuild (foam_warp/workspace.py)."""
+        self.scratch = self.workspace.transfer
         self.pressure = PressureSolver(self.grid, scene.pressure, self.device)
         self.forces = BodyForces(fluid.gravity, scene.forces, self.grid, self.device)
 
@@ -207,39 +219,30 @@ class FlipSolver:
             self.solids.wall_margin, self.substep_dt, w.particle_x,
         )
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self) -> WaterStats:
         """Statistics since the last call. Synchronisation point (once per frame): the particle
         count, the emitter totals, the substep and pressure records are gathered on the device
         (``kernels/frame_stats.py``) and read back in one copy of ``readback``, which brings
         whatever else was gathered into it (the guard's health, the foam's counters) along.
 
-        Keys: ``time`` (s), ``particle_count``, ``capacity``, ``substeps`` (per step),
-        ``pressure_iterations`` and ``pressure_residuals`` (per solve, relative residual),
-        ``failed_solves`` (solves that missed the tolerance), ``emitted`` and ``dropped`` (emitter
-        totals since the start; dropped: particles refused at capacity)."""
+        The fields are ``statistics.WaterStats``."""
         w, e, p = self.water, self.emitters, self.pressure
         frame_stats.gather(w.particle_count, e.emit_total, e.emit_dropped, self._record_count, self._record,
                            p.stats_count, p.stats_missed, p.stats_iterations, p.stats_residual, p.stats_converged,
                            self._stats)
         self.readback.read()
-        host = self.readback.host(self._stats)
+        got = frame_stats.unpack(self.readback.host(self._stats), STEP_RECORD, p.stats_capacity)
         self._record_count.zero_()
-        r, c = STEP_RECORD, p.stats_capacity
-        steps = int(host[3])
-        if steps > r:
-            warnings.warn(f"flip: {steps} steps since the last statistics, substep counts kept for the first {r}",
-                          RuntimeWarning, stacklevel=2)
-        body = host[frame_stats.HEADER:]
-        solves = p.stats_from_host(int(host[4]), int(host[5]), body[r : r + c], body[r + c : r + 2 * c],
-                                   body[r + 2 * c :])
-        return {
-            "time": self.time,
-            "particle_count": int(host[0]),
-            "capacity": self.water.capacity,
-            "substeps": [int(n) for n in body[: min(steps, r)]],
-            "pressure_iterations": [s["iterations"] for s in solves],
-            "pressure_residuals": [s["residual"] for s in solves],
-            "failed_solves": sum(1 for s in solves if not s["converged"]),
-            "emitted": int(host[1]),
-            "dropped": int(host[2]),
-        }
+        steps = got["steps"]
+        if steps > STEP_RECORD:
+            warnings.warn(f"flip: {steps} steps since the last statistics, substep counts kept for the first "
+                          f"{STEP_RECORD}", RuntimeWarning, stacklevel=2)
+        solves = p.stats_from_host(got["solves"], got["missed"], got["iterations"], got["residuals"], got["converged"])
+        return WaterStats(
+            time=self.time, particle_count=got["particle_count"], capacity=self.water.capacity,
+            substeps=[int(n) for n in got["substeps"][:min(steps, STEP_RECORD)]],
+            pressure_iterations=[s["iterations"] for s in solves],
+            pressure_residuals=[s["residual"] for s in solves],
+            failed_solves=sum(1 for s in solves if not s["converged"]),
+            emitted=got["emitted"], dropped=got["dropped"],
+        )
