@@ -174,8 +174,9 @@ SECTIONS: tuple[Section, ...] = (
         ("level_type", (wp.uint8, lambda s: (s.cells,))),
         ("level_diag", (wp.uint8, lambda s: (s.cells,))),
         ("level_rows", (wp.uint8, lambda s: (s.grid[0] * s.grid[1],))),
-        ("stats_count", (wp.int32, _one)),
-        ("stats_missed", (wp.int32, _one)),
+        # solves since the record's last read: at most the record's length when a frame ends
+        ("stats_count", dict(dtype=wp.int32, shape=_one, bounds="pressure.stats_iterations")),
+        ("stats_missed", dict(dtype=wp.int32, shape=_one, bounds="pressure.stats_iterations")),
         ("stats_iterations", (wp.int32, lambda s: (s.pressure_records,))),
         # the record of the last solves (a diverged one's residual is NaN), rewritten before it is read
         ("stats_residual", (wp.float32, lambda s: (s.pressure_records,), None, "any")),

@@ -244,6 +244,9 @@ class Simulation:
             position = ", ".join(f"{v:.4g}" for v in self.scene.camera.position)
             return (f"camera.position [{position}] lies inside solids[{i}] ({self.solver.solids.names[i]}) at t = 0; "
                     "the maps see the water through the solid; move the camera out of it")
+        if not record["particles"] and not self.scene.emitters:
+            return ("the scene holds no water (fluid.blocks seeds none and no emitter adds any), so there is "
+                    "nothing to simulate or foam; add a block under fluid.blocks or an emitter")
         if record["particles"] and int(self.solver.readback.host(self._covered)[0]) == 0:
             return ("the camera sees no water (its depth map is empty), so no foam can be emitted; "
                     "point camera.position and camera.look_at at the water")

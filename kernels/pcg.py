@@ -237,7 +237,7 @@ def record_solve_kernel(
     if r_norm_sq > tol_sq[0]:
         converged = 0
         wp.atomic_add(stats_missed, 0, 1)
-    if slot < stats_iterations.shape[0]:
+    if slot >= 0 and slot < stats_iterations.shape[0]:
         rel = 0.0
         if tol_sq[0] > 0.0:
             # tol_sq = (tolerance * |b|)^2; for b = 0 the residual is 0 as well

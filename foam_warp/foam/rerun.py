@@ -165,6 +165,10 @@ class WaterCache:
                             + (" ..." if len(differ) > 6 else ""))
         missing = next((f for f in range(1, scene.time.frames + 1)
                         if f not in self.frames or not self.frames[f].is_file()), None)
+        if missing is not None and missing in self.frames:   # named by the root, but not there
+            raise UserError(f"{self.frames[missing]}: --water-from frame {missing}: the cache's root names frames "
+                            f"{min(self.frames)}-{max(self.frames)}, but this layer is missing or not a file "
+                            "(a damaged cache)")
         if missing is not None:   # every frame before it is in the cache
             raise UserError(f"time.frames: {scene.time.frames} frames asked, the cache in {self.folder} lacks frame "
                             f"{missing} (it ends at frame {missing - 1}: pass --frames {missing - 1} or fewer)")
