@@ -303,7 +303,16 @@ def main(argv=None) -> int:
         import json
 
         docs = [json.loads(Path(m).read_text()) for m in args.merge]
-        results = {k: v for d in docs for k, v in d["scenes"].items()}
+        results = {}
+        for d in docs:   # a scene's methods may come from several runs (the network's is the one timed)
+            for k, v in d["scenes"].items():
+                if k in results:
+                    results[k]["methods"].update(v["methods"])
+                    results[k].update({key: val for key, val in v.items() if key != "methods" and val is not None})
+                else:
+                    results[k] = v
+        for k, v in results.items():
+            v["methods"] = {m: v["methods"][m] for m in METHODS if m in v["methods"]}
         results = {k: results[k] for k in SCENES if k in results}
         device = " + ".join(sorted({d["device"] for d in docs}))
         atomic_write_json(out, {"device": device, "overrides": docs[0]["overrides"], "scenes": results})
