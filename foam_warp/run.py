@@ -209,7 +209,7 @@ def _cache_overrides(cache) -> list[tuple[str, str]]:
     sections = {k: cache.resolved[k] for k in (*WATER_SECTIONS, "time") if k in cache.resolved}
     time = sections.get("time")
     if isinstance(time, dict) and isinstance(time.get("frames"), int):
-        named = max((f for f in cache.frames if f <= time["frames"]), default=0)
+        named = cache.frames.last(time["frames"])
         sections["time"] = {**time, "frames": named or time["frames"]}
     return _as_overrides(sections, "--water-from")
 

@@ -82,6 +82,17 @@ class ClipFrames(Mapping):
     def __len__(self) -> int:
         return len(self._range)
 
+    @property
+    def first(self) -> int:
+        return self._range.start
+
+    def last(self, upto: int) -> int:
+        """The last frame named at or before ``upto`` (0 if none), without walking the range."""
+        r = self._range
+        if not r or r.start > upto:
+            return 0
+        return r.start + (min(upto, r[-1]) - r.start) // r.step * r.step
+
 
 class WaterCache:
     """The water of a run's output folder ``folder``: its run.json, its USD root and the frame
@@ -167,7 +178,7 @@ class WaterCache:
                         if f not in self.frames or not self.frames[f].is_file()), None)
         if missing is not None and missing in self.frames:   # named by the root, but not there
             raise UserError(f"{self.frames[missing]}: --water-from frame {missing}: the cache's root names frames "
-                            f"{min(self.frames)}-{max(self.frames)}, but this layer is missing or not a file "
+                            f"{self.frames.first}-{self.frames.last(missing + 10**12)}, but this layer is missing or not a file "
                             "(a damaged cache)")
         if missing is not None:   # every frame before it is in the cache
             raise UserError(f"time.frames: {scene.time.frames} frames asked, the cache in {self.folder} lacks frame "
