@@ -176,7 +176,9 @@ def _check_field(path, name: str, kind: type | None, value) -> None:
     elif kind is int and not count(value):
         fail("an integer >= 1")
     elif kind is tuple:
-        items = [value] if name == "decoder_channels" and count(value) else value   # one width for every level
+        if name == "decoder_channels" and isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+            return   # one width for every level; 0: the encoder's widths (and unused by DnCNN)
+        items = value
         if not isinstance(items, (list, tuple)) or not all(count(v) for v in items):
             fail("a list of integers >= 1")
 
