@@ -40,7 +40,6 @@ from .kernels.solid_index import solid_index
 from .screen.camera import Camera
 from .screen.maps import ScreenMaps
 from .sim.solver import FlipSolver
-from .sim_state import FOAM_KINDS  # noqa: F401 - re-exported
 from .stage_clock import StageClock
 from .statistics import FrameStats
 

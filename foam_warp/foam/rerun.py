@@ -86,12 +86,17 @@ class ClipFrames(Mapping):
     def first(self) -> int:
         return self._range.start
 
+    @property
+    def end(self) -> int:
+        """The last frame the template names (the range is not walked)."""
+        return self._range[-1] if self._range else 0
+
     def last(self, upto: int) -> int:
         """The last frame named at or before ``upto`` (0 if none), without walking the range."""
         r = self._range
         if not r or r.start > upto:
             return 0
-        return r.start + (min(upto, r[-1]) - r.start) // r.step * r.step
+        return r.start + (min(upto, self.end) - r.start) // r.step * r.step
 
 
 class WaterCache:
@@ -178,7 +183,7 @@ class WaterCache:
                         if f not in self.frames or not self.frames[f].is_file()), None)
         if missing is not None and missing in self.frames:   # named by the root, but not there
             raise UserError(f"{self.frames[missing]}: --water-from frame {missing}: the cache's root names frames "
-                            f"{self.frames.first}-{self.frames.last(missing + 10**12)}, but this layer is missing or not a file "
+                            f"{self.frames.first}-{self.frames.end}, but this layer is missing or not a file "
                             "(a damaged cache)")
         if missing is not None:   # every frame before it is in the cache
             raise UserError(f"time.frames: {scene.time.frames} frames asked, the cache in {self.folder} lacks frame "
